@@ -1,0 +1,22 @@
+"""teledelay: force-reflecting teleoperation under communication delay and model uncertainty.
+
+Implements the adaptive explicit-delay-compensation framework of K. Abidi, Y. Yildiz,
+B. E. Korpe, "Explicit time-delay compensation in teleoperation: An adaptive control
+approach", Int. J. Robust Nonlinear Control 26 (2016) 3388-3403, with baselines.
+
+>>> import teledelay
+>>> result = teledelay.simulate("paper-fig3", overrides={"simulation.duration": 0.5})
+>>> result.stable
+True
+"""
+
+__version__ = "0.1.0"
+
+from .keys import ScenarioError
+from .models.arm import TwoLinkArm
+from .result import Result
+from .scenario import load_scenario
+from .simulation import TRACE_COLUMNS, simulate
+
+__all__ = ["simulate", "TwoLinkArm", "Result", "ScenarioError", "load_scenario", "TRACE_COLUMNS",
+           "__version__"]

@@ -1,0 +1,24 @@
+"""Controllers of the bilateral loop, one module per scheme, each a master and a slave half.
+
+=============  ==============================================================
+``adaptive``   the paper's method (sections 3-4): :mod:`.adaptive`
+``fixed``      the paper's known-parameter design (section 3): :mod:`.fixed`
+``pd-damping`` P+d, the compared method (Nuno et al. 2011): :mod:`.pd_damping`
+=============  ==============================================================
+"""
+
+from . import adaptive, fixed, pd_damping
+from .base import ControllerHalf, ControllerSpec, LoopSetup, half_step
+
+CONTROLLERS = {spec.name: spec for spec in (adaptive.SPEC, fixed.SPEC, pd_damping.SPEC)}
+
+__all__ = ["CONTROLLERS", "ControllerHalf", "ControllerSpec", "LoopSetup", "half_step",
+           "get_controller"]
+
+
+def get_controller(name):
+    """The :class:`ControllerSpec` called ``name`` (KeyError with the known names)."""
+    try:
+        return CONTROLLERS[name]
+    except KeyError:
+        raise KeyError(f"unknown controller \"{name}\" (known: {', '.join(CONTROLLERS)})") from None

@@ -1,0 +1,144 @@
+"""What every controller provides: two halves behind one interface.
+
+A controller of the bilateral loop is a pair of *halves*, one beside each arm. Each
+half is a block with
+
+- inputs: the sample index ``k``; its arm's measurements ``meas = [q (2), qd (2),
+  qdd (2), f (2)]`` where ``qdd`` is the accelerometer reading taken right after
+  the previous torque update and ``f`` the force sensor (the hand force ``f_h`` on
+  the master, the contact force ``f_e`` on the slave); the packet ``rx`` it holds
+  from the other side and the sample index ``rx_step`` that packet was sent at;
+- outputs: the joint torque ``tau`` (2), the end-effector control force ``force``
+  (2) that the trace records (``f_m`` or ``f_s``), the packet ``tx`` it sends, and
+  ``log``, internal signals it declares by name;
+- state: a named tuple of arrays, updated in place; parameters: a named tuple.
+
+The step of a half is a compiled kernel ``step(params, state, k, meas, rx, rx_step,
+tau, force, tx, log)``. Kernels register against their state type with
+:func:`register_half`; :func:`half_step` then calls the right one, in the compiled
+simulation loop (resolved at compile time) and from Python alike.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba.core import types
+from numba.extending import overload
+
+__all__ = ["ControllerHalf", "ControllerSpec", "LoopSetup", "register_half", "half_step",
+           "MEAS_WIDTH"]
+
+MEAS_WIDTH = 8
+
+_KERNELS = {}
+
+
+def register_half(state_type, step_kernel):
+    """Declare ``step_kernel`` as the step of the halves whose state is ``state_type``."""
+    _KERNELS[state_type] = step_kernel
+
+
+def half_step(params, state, k, meas, rx, rx_step, tau, force, tx, log):
+    """Run one sample of a controller half (dispatch on the type of ``state``)."""
+    _KERNELS[type(state)](params, state, k, meas, rx, rx_step, tau, force, tx, log)
+
+
+@overload(half_step)
+def _half_step_compiled(params, state, k, meas, rx, rx_step, tau, force, tx, log):
+    if not isinstance(state, types.BaseNamedTuple):
+        return None
+    step_kernel = _KERNELS.get(state.instance_class)
+    if step_kernel is None:
+        return None
+
+    def impl(params, state, k, meas, rx, rx_step, tau, force, tx, log):
+        step_kernel(params, state, k, meas, rx, rx_step, tau, force, tx, log)
+
+    return impl
+
+
+class ControllerHalf:
+    """One side of a controller: its parameters, its state and its step.
+
+    The simulator runs exactly :meth:`step`'s kernel, on the same state, so a half
+    can be driven one sample at a time from Python (for a real loop or a test) and
+    gives what the simulation gives.
+
+    Attributes
+    ----------
+    side : {"master", "slave"}
+    params, state : named tuples of arrays and numbers
+    tx_width : int
+        Length of the packet this half sends.
+    rest_packet : ndarray
+        What the other side holds before anything has arrived (this half at rest).
+    signals : tuple of str
+        Names of the internal signals written to ``log`` each sample.
+    """
+
+    def __init__(self, side, params, state, tx_width, signals=(), rest_packet=None):
+        if type(state) not in _KERNELS:
+            raise TypeError(f"no step kernel registered for {type(state).__name__}")
+        self.side = side
+        self.params = params
+        self.state = state
+        self.tx_width = int(tx_width)
+        self.signals = tuple(signals)
+        self.rest_packet = (np.zeros(self.tx_width) if rest_packet is None
+                            else np.asarray(rest_packet, dtype=np.float64))
+        self._tau = np.zeros(2)
+        self._force = np.zeros(2)
+        self._tx = np.zeros(self.tx_width)
+        self._log = np.zeros(max(len(self.signals), 1))
+
+    def step(self, k, meas, rx, rx_step):
+        """One sample; returns ``(tau, force, tx, log)`` as fresh arrays."""
+        meas = np.ascontiguousarray(meas, dtype=np.float64)
+        rx = np.ascontiguousarray(rx, dtype=np.float64)
+        _KERNELS[type(self.state)](self.params, self.state, int(k), meas, rx, int(rx_step),
+                                   self._tau, self._force, self._tx, self._log)
+        return (self._tau.copy(), self._force.copy(), self._tx.copy(),
+                self._log[:len(self.signals)].copy())
+
+
+@dataclass
+class LoopSetup:
+    """Everything a controller needs to build its halves for one run.
+
+    Built by the scenario module from a validated scenario; the controller's own
+    gains are in ``gains``.
+    """
+
+    dt: float
+    n_steps: int
+    forward_delay_steps: int
+    backward_delay_steps: int
+    impedance_m: float
+    impedance_b: float
+    master: dict
+    slave: dict
+    environment: object
+    gains: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """A controller as the rest of the program sees it.
+
+    ``keys`` are its gains (``[controller]`` keys of a scenario), ``build(setup)``
+    returns ``(master_half, slave_half)``, ``check(setup)`` returns warnings (strings)
+    about the chosen gains.
+    """
+
+    name: str
+    description: str
+    keys: tuple
+    build: object
+    check: object = None
+    reference: str = ""
+
+    def key(self, name):
+        for k in self.keys:
+            if k.name == name:
+                return k
+        return None

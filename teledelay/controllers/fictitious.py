@@ -1,0 +1,131 @@
+"""The fictitious end-effector controllers of sections 3.2 and 4.2.
+
+With the local controllers in place each end effector is the impedance
+``M xdd + B xd = f``. Sampled with a zero-order hold at period ``T`` and stacked for
+the ``l = 2`` axes with ``chi = [x, y, xd, yd]``::
+
+    chi_m,k+1 = Phi chi_m,k + Gamma (f_h,k - f_m,k)                     (15)
+    chi_s,k+1 = Phi chi_s,k + Gamma R^-1 (f_s,k - f_e,k)                (16)
+
+The slave force is the PD (17) on the delayed master state, and the master force is
+chosen so that ``f_s,k+1 = R f_h,k-d1``; derived from (15)-(17) (derivation D4-D5)::
+
+    f_m,k = Theta_gamma^-1 Theta_phi (chi_m,k - chi_s,k+d1)
+            + (I - Theta_gamma^-1 R) f_h,k + R^-1 f_e,k+d1
+
+with ``Theta_gamma = Theta_s Gamma`` and ``Theta_phi = Theta_s (Phi - Gamma R^-1 Theta_s)``.
+The future slave state and contact force come from a predictor (``predictor.py``).
+
+This module holds the design matrices (computed once, in Python) and the per-sample
+laws shared by the ``adaptive`` and ``fixed`` controllers.
+"""
+
+from collections import namedtuple
+
+import numpy as np
+import scipy.linalg
+
+from .._jit import kernel
+
+__all__ = ["Design", "impedance_discretization", "make_design", "slave_pd_force",
+           "master_force", "master_impedance_acceleration", "slave_impedance_acceleration",
+           "slave_model_matrix"]
+
+Design = namedtuple(
+    "Design",
+    ["m", "b", "R", "Phi", "Gamma", "Gamma_Rinv", "Theta_s", "Theta_gamma_inv", "Theta_phi",
+     "dt"],
+)
+Design.__doc__ = """Design of the fictitious controllers for one sampling period.
+
+m, b : desired end-effector mass (kg) and damping (N s/m)
+R : force scale (the slave impedance is R M, R B and f_s -> R f_h)
+Phi (4, 4), Gamma (4, 2) : zero-order-hold model of M xdd + B xd = f, eqs. (15)-(16)
+Gamma_Rinv (4, 2) : Gamma R^-1
+Theta_s (2, 4) : [K_s I, B_s I], the slave PD gains of eq. (17)
+Theta_gamma_inv (2, 2) : (Theta_s Gamma)^-1
+Theta_phi (2, 4) : Theta_s (Phi - Gamma R^-1 Theta_s), eq. (19)
+dt : sampling period T, s
+"""
+
+
+def impedance_discretization(m, b, dt):
+    """``Phi`` (4x4) and ``Gamma`` (4x2) of ``m xdd + b xd = f`` on two axes, ZOH.
+
+    ``Phi = exp(A T)`` and ``Gamma = int_0^T exp(A s) ds B`` with
+    ``A = [[0, I], [0, -b/m I]]``, ``B = [[0], [I/m]]``, from one matrix exponential
+    of the augmented matrix ``[[A, B], [0, 0]] T`` (Van Loan).
+    """
+    a = np.zeros((6, 6))
+    a[0:2, 2:4] = np.eye(2)
+    a[2:4, 2:4] = -(b / m) * np.eye(2)
+    a[2:4, 4:6] = np.eye(2) / m
+    e = scipy.linalg.expm(a * dt)
+    return np.ascontiguousarray(e[0:4, 0:4]), np.ascontiguousarray(e[0:4, 4:6])
+
+
+def make_design(m, b, dt, ks, bs, R=1.0):
+    """Design matrices for impedance ``(m, b)``, period ``dt``, slave PD ``(ks, bs)``."""
+    phi, gamma = impedance_discretization(m, b, dt)
+    theta_s = np.hstack([ks * np.eye(2), bs * np.eye(2)])
+    gamma_rinv = gamma / R
+    theta_gamma = theta_s @ gamma  # eq. (20): Theta_gamma = Theta_s Gamma
+    theta_phi = theta_s @ (phi - gamma_rinv @ theta_s)  # eq. (19)-(20)
+    return Design(float(m), float(b), float(R), phi, gamma, np.ascontiguousarray(gamma_rinv),
+                  theta_s, np.ascontiguousarray(np.linalg.inv(theta_gamma)),
+                  np.ascontiguousarray(theta_phi), float(dt))
+
+
+def slave_model_matrix(design, theta_e):
+    """``Phi_e = Phi - Gamma R^-1 (Theta_s + Theta_e)``, the slave loop of eq. (22), D6."""
+    return design.Phi - design.Gamma_Rinv @ (design.Theta_s + np.asarray(theta_e))
+
+
+@kernel
+def slave_pd_force(design, chi_m_delayed, chi_s, out):
+    """``f_s,k = Theta_s (chi_m,k-d1 - chi_s,k)``, eq. (17)."""
+    ts = design.Theta_s
+    for i in range(2):
+        acc = 0.0
+        for j in range(4):
+            acc += ts[i, j] * (chi_m_delayed[j] - chi_s[j])
+        out[i] = acc
+
+
+@kernel
+def master_force(design, chi_m, chi_s_future, f_h, f_h_target, f_e_future, out):
+    """The master force of eqs. (21)/(25)/(46) as derived (D4-D5).
+
+    ``f_m = Theta_gamma^-1 Theta_phi (chi_m - chi_s_future) + f_h
+    - Theta_gamma^-1 R f_h_target + R^-1 f_e_future``. ``f_h_target`` is the hand
+    force the slave is to reproduce one sample after it arrives: ``f_h`` itself for
+    the paper's law, or its low-passed value (key ``force_filter``).
+    """
+    tgi = design.Theta_gamma_inv
+    tphi = design.Theta_phi
+    R = design.R
+    # v = Theta_phi (chi_m - chi_s_future) - R f_h_target
+    v0 = -R * f_h_target[0]
+    v1 = -R * f_h_target[1]
+    for j in range(4):
+        dchi = chi_m[j] - chi_s_future[j]
+        v0 += tphi[0, j] * dchi
+        v1 += tphi[1, j] * dchi
+    for i in range(2):
+        out[i] = (tgi[i, 0] * v0 + tgi[i, 1] * v1   # Theta_gamma^-1 (...)   (46), D4
+                  + f_h[i]                          # + I f_h               (46), D4
+                  + f_e_future[i] / R)              # + R^-1 f_e,k+d1       (21), D5
+
+
+@kernel
+def master_impedance_acceleration(design, chi_m, f_h, f_m, out):
+    """``xdd = M^-1 (f_h - f_m - B xd_m)``, the master impedance (13)."""
+    for i in range(2):
+        out[i] = (f_h[i] - f_m[i] - design.b * chi_m[2 + i]) / design.m
+
+
+@kernel
+def slave_impedance_acceleration(design, chi_s, f_s, f_e, out):
+    """``xdd = (R M)^-1 (f_s - f_e - R B xd_s)``, the slave impedance (14)."""
+    for i in range(2):
+        out[i] = ((f_s[i] - f_e[i]) / design.R - design.b * chi_s[2 + i]) / design.m

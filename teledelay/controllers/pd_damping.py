@@ -1,0 +1,148 @@
+"""PD plus damping (P+d) bilateral control, the stand-in for the paper's compared method.
+
+The paper compares against its reference [13], whose title the available text does
+not give. We compare against the standard nonlinear baseline for delayed
+teleoperation of Euler-Lagrange arms, the P+d scheme reviewed in
+
+    E. Nuno, L. Basanez, R. Ortega, "Passivity-based control for bilateral
+    teleoperation: A tutorial", Automatica 47 (2011) 485-495, section 6
+
+(originally Nuno, Ortega, Barabanov, Basanez, IEEE T-RO 24(3) 2008)::
+
+    tau_m = g_m(q_m) - K_m (q_m - q_s(t - T_s)) - B_m qd_m
+    tau_s = g_s(q_s) - K_s (q_s - q_m(t - T_m)) - B_s qd_s
+
+with gravity compensation, which keeps the loop stable for constant or bounded
+variable delays ``T_m`` (master to slave) and ``T_s`` (slave to master) below
+``T_bar_m``, ``T_bar_s`` if
+
+    4 B_m B_s > (T_bar_m^2 + T_bar_s^2) K_m K_s.
+
+``space = "task"`` (the default) puts the same law at the end effector,
+``tau = g(q) - J^T (K (x - x_other(t - T)) + B xd)``: ``tau = J^T f`` keeps each arm
+passive from ``f`` to ``xd``, so the passivity argument and the condition carry over
+with the gains in N/m and N s/m, the units of the paper's impedance. ``space =
+"joint"`` is the law exactly as printed (gains in N m/rad, N m s/rad). Gravity is
+compensated with the true parameters (``gravity = "exact"``, as the scheme assumes)
+or with the controllers' uncertain model (``"model"``).
+
+The trace's ``fm`` is the force the master controller applies against the hand,
+``tau_m - g = -J^T f_m``, and ``fs`` the force the slave controller applies,
+``tau_s - g = J^T f_s``.
+"""
+
+from collections import namedtuple
+
+import numpy as np
+
+from .._jit import kernel
+from ..keys import Key
+from ..models.arm import gravity_torque
+from .base import ControllerHalf, ControllerSpec, register_half
+from .local import end_effector_state
+
+__all__ = ["SPEC", "gain_condition"]
+
+SPACES = ("task", "joint")
+GRAVITY = ("exact", "model")
+
+KEYS = (
+    Key("master_stiffness", "float", 10.0, "K_m, N/m (task) or N m/rad (joint)", low=0.0),
+    Key("slave_stiffness", "float", 10.0, "K_s, N/m (task) or N m/rad (joint)", low=0.0),
+    Key("master_damping", "float", 6.0, "B_m, N s/m (task) or N m s/rad (joint)", low=0.0),
+    Key("slave_damping", "float", 6.0, "B_s, N s/m (task) or N m s/rad (joint)", low=0.0),
+    Key("space", "str", "task", "where the coupling acts", choices=SPACES),
+    Key("gravity", "str", "exact", "parameters of the gravity compensation", choices=GRAVITY),
+)
+
+PDDampingParams = namedtuple("PDDampingParams", ["local", "theta_g", "stiffness", "damping", "joint",
+                                        "sign"])
+PDDampingState = namedtuple("PDDampingState", ["local", "chi", "grav", "e", "f"])
+
+# the coupling half is the same law on both sides; ``sign`` gives the trace convention:
+# -1 on the master (tau_m - g = -J^T f_m), +1 on the slave (tau_s - g = J^T f_s)
+
+
+@kernel
+def pd_damping_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
+    q = meas[0:2]
+    qd = meas[2:4]
+    end_effector_state(p.local, s.local, q, qd, s.chi)
+    gravity_torque(p.theta_g, q, s.grav)
+    J = s.local.J
+    if p.joint == 1:
+        # tau = g - K (q - q_other,delayed) - B qd
+        for i in range(2):
+            s.e[i] = p.stiffness * (q[i] - rx[i]) + p.damping * qd[i]
+            tau[i] = s.grav[i] - s.e[i]
+        # end-effector equivalent: J^T f = K (..) + B qd  ->  f = J^-T e
+        det = J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
+        s.f[0] = (J[1, 1] * s.e[0] - J[1, 0] * s.e[1]) / det
+        s.f[1] = (-J[0, 1] * s.e[0] + J[0, 0] * s.e[1]) / det
+        tx[0] = q[0]
+        tx[1] = q[1]
+    else:
+        # f = K (x - x_other,delayed) + B xd;  tau = g - J^T f
+        for i in range(2):
+            s.f[i] = p.stiffness * (s.chi[i] - rx[i]) + p.damping * s.chi[2 + i]
+        for i in range(2):
+            tau[i] = s.grav[i] - (J[0, i] * s.f[0] + J[1, i] * s.f[1])
+        tx[0] = s.chi[0]
+        tx[1] = s.chi[1]
+    # the force the controller applies on the end effector is -f
+    force[0] = -p.sign * s.f[0]
+    force[1] = -p.sign * s.f[1]
+
+
+register_half(PDDampingState, pd_damping_step)
+
+
+def gain_condition(setup):
+    """``(holds, lhs, rhs)`` of ``4 B_m B_s > (T_m^2 + T_s^2) K_m K_s`` for this run."""
+    g = setup.gains
+    tm = setup.forward_delay_steps * setup.dt
+    ts = setup.backward_delay_steps * setup.dt
+    lhs = 4.0 * g["master_damping"] * g["slave_damping"]
+    rhs = (tm * tm + ts * ts) * g["master_stiffness"] * g["slave_stiffness"]
+    return lhs > rhs, lhs, rhs
+
+
+def check(setup):
+    holds, lhs, rhs = gain_condition(setup)
+    if holds:
+        return []
+    return [f"pd-damping gains violate the delay condition 4 B_m B_s > (T_m^2 + T_s^2) K_m K_s "
+            f"({lhs:.3g} <= {rhs:.3g}); stability is not guaranteed"]
+
+
+def _half(side, setup, arm, sign):
+    from .local import make_local
+
+    g = setup.gains
+    joint = g["space"] == "joint"
+    lp, ls = make_local(arm["l1"], arm["l2"], arm["x0"], 0.0, arm["theta_model"], 1.0,
+                        adapt=False, dt=setup.dt)
+    theta_g = np.array(arm["theta_true"] if g["gravity"] == "exact" else arm["theta_model"],
+                       dtype=np.float64)
+    prefix = "master" if side == "master" else "slave"
+    params = PDDampingParams(lp, theta_g, float(g[f"{prefix}_stiffness"]), float(g[f"{prefix}_damping"]),
+                    int(joint), float(sign))
+    state = PDDampingState(ls, np.zeros(4), np.zeros(2), np.zeros(2), np.zeros(2))
+    rest = np.array(arm["q0"]) if joint else np.zeros(2)
+    return ControllerHalf(side, params, state, tx_width=2, rest_packet=rest)
+
+
+def build(setup):
+    return (_half("master", setup, setup.master, -1.0),
+            _half("slave", setup, setup.slave, +1.0))
+
+
+SPEC = ControllerSpec(
+    name="pd-damping",
+    description="P+d: PD coupling on the delayed positions plus local damping and gravity "
+                "compensation (Nuno, Basanez & Ortega 2011), the compared method",
+    keys=KEYS,
+    build=build,
+    check=check,
+    reference="Nuno, Basanez, Ortega, Automatica 47 (2011) 485-495",
+)

@@ -1,0 +1,166 @@
+"""The master's explicit predictor of the slave state, eqs. (43)-(45).
+
+At sample ``k`` the master holds ``chi_s,k-d2`` (what the slave sent ``d2`` samples
+ago) and must know ``chi_s,k+d1``, ``d = d1 + d2`` samples further on. The slave's
+closed loop, with the PD (17) and the environment estimate (34), advances one sample
+by the affine map
+
+    chi -> A_i chi + b_i,   A_i = Phi - Gamma R^-1 (Theta_s + Theta_e_hat,i),
+                            b_i = Gamma R^-1 Theta_s chi_m,i                      (43)
+
+where ``i`` is the master sample whose state ``chi_m,i`` the slave uses (it arrives
+``d1`` samples later). The prediction (45) is the composition of the last ``d``
+maps, oldest first, applied to ``chi_s,k-d2``::
+
+    chi_hat_s,k+d1 = (M_k-1 o M_k-2 o ... o M_k-d)(chi_s,k-d2)                    (45)
+
+Composition of affine maps is associative, so the window is kept as a two-stack
+queue (sliding-window aggregation): the older part as suffix compositions, the newer
+part as one running composition. Each sample pushes one map and pops one; a push
+costs one 4x4 product, a query two matrix-vector products, and once every ``d``
+samples the newer part is turned into suffix compositions (``d`` products). The
+cost per sample is therefore constant on average, whatever the delay, and no map is
+ever inverted. :func:`rollout` is the direct ``O(d)`` evaluation, kept as reference.
+"""
+
+from collections import namedtuple
+
+import numpy as np
+
+from .._jit import kernel
+
+__all__ = ["AffineWindow", "make_window", "window_fill", "window_slide", "window_apply",
+           "rollout"]
+
+AffineWindow = namedtuple("AffineWindow", ["A", "b", "FA", "Fb", "BA", "Bb", "ctr", "tmpA",
+                                           "tmpb"])
+AffineWindow.__doc__ = """A window of ``d`` affine maps ``x -> A x + b`` on R^n.
+
+A, b : (d, n, n), (d, n), the maps in a ring, the oldest at ``ctr[0]``
+FA, Fb : suffix compositions of the older part (the front stack)
+BA, Bb : composition of the newer part (the back stack), newest outermost
+ctr : [start, n_front, n_back]
+tmpA, tmpb : workspace
+"""
+
+
+def make_window(d, n=4):
+    """An empty window for ``d`` maps on ``R^n`` (fill it with :func:`window_fill`)."""
+    if d < 1:
+        raise ValueError("a prediction window needs at least one map")
+    return AffineWindow(np.zeros((d, n, n)), np.zeros((d, n)), np.zeros((d, n, n)),
+                        np.zeros((d, n)), np.eye(n), np.zeros(n),
+                        np.zeros(3, dtype=np.int64), np.zeros((n, n)), np.zeros(n))
+
+
+@kernel
+def _compose_into(A2, b2, A1, b1, outA, outb, tmpA, tmpb):
+    """``out = (A2, b2) o (A1, b1) = (A2 A1, A2 b1 + b2)``; ``out`` may alias an input."""
+    n = A1.shape[0]
+    for i in range(n):
+        acc = b2[i]
+        for j in range(n):
+            acc += A2[i, j] * b1[j]
+            s = 0.0
+            for m in range(n):
+                s += A2[i, m] * A1[m, j]
+            tmpA[i, j] = s
+        tmpb[i] = acc
+    for i in range(n):
+        outb[i] = tmpb[i]
+        for j in range(n):
+            outA[i, j] = tmpA[i, j]
+
+
+@kernel
+def window_fill(w, A, b):
+    """Fill the whole window with copies of the map ``(A, b)``."""
+    d = w.A.shape[0]
+    n = A.shape[0]
+    for i in range(n):
+        w.Bb[i] = 0.0
+        for j in range(n):
+            w.BA[i, j] = 1.0 if i == j else 0.0
+    for k in range(d):
+        w.A[k, :, :] = A
+        w.b[k, :] = b
+        _compose_into(A, b, w.BA, w.Bb, w.BA, w.Bb, w.tmpA, w.tmpb)
+    w.ctr[0] = 0
+    w.ctr[1] = 0
+    w.ctr[2] = d
+
+
+@kernel
+def _rebuild_front(w):
+    """Move the whole (back) window into suffix compositions; empty the back."""
+    d = w.A.shape[0]
+    n = w.A.shape[1]
+    start = w.ctr[0]
+    newest = (start + d - 1) % d
+    w.FA[newest, :, :] = w.A[newest]
+    w.Fb[newest, :] = w.b[newest]
+    for off in range(d - 2, -1, -1):
+        pos = (start + off) % d
+        nxt = (pos + 1) % d
+        # F[pos] = F[pos + 1] o e[pos]
+        _compose_into(w.FA[nxt], w.Fb[nxt], w.A[pos], w.b[pos], w.FA[pos], w.Fb[pos],
+                      w.tmpA, w.tmpb)
+    w.ctr[1] = d
+    w.ctr[2] = 0
+    for i in range(n):
+        w.Bb[i] = 0.0
+        for j in range(n):
+            w.BA[i, j] = 1.0 if i == j else 0.0
+
+
+@kernel
+def window_slide(w, A, b):
+    """Drop the oldest map and append ``(A, b)`` as the newest."""
+    d = w.A.shape[0]
+    if w.ctr[1] == 0:
+        _rebuild_front(w)
+    pos = w.ctr[0]  # the oldest slot becomes the newest
+    w.ctr[0] = (pos + 1) % d
+    w.ctr[1] -= 1
+    w.A[pos, :, :] = A
+    w.b[pos, :] = b
+    _compose_into(A, b, w.BA, w.Bb, w.BA, w.Bb, w.tmpA, w.tmpb)
+    w.ctr[2] += 1
+
+
+@kernel
+def window_apply(w, x, out):
+    """``out = (composition of the window, oldest first)(x)``, eq. (45)."""
+    n = x.size
+    y = w.tmpb
+    if w.ctr[1] > 0:
+        s = w.ctr[0]
+        for i in range(n):
+            acc = w.Fb[s, i]
+            for j in range(n):
+                acc += w.FA[s, i, j] * x[j]
+            y[i] = acc
+    else:
+        for i in range(n):
+            y[i] = x[i]
+    for i in range(n):
+        acc = w.Bb[i]
+        for j in range(n):
+            acc += w.BA[i, j] * y[j]
+        out[i] = acc
+
+
+@kernel
+def rollout(A, b, x, out):
+    """Direct evaluation: apply the maps ``(A[i], b[i])``, ``i = 0, 1, ...``, to ``x``."""
+    n = x.size
+    cur = x.copy()
+    nxt = np.empty(n)
+    for k in range(A.shape[0]):
+        for i in range(n):
+            acc = b[k, i]
+            for j in range(n):
+                acc += A[k, i, j] * cur[j]
+            nxt[i] = acc
+        cur[:] = nxt
+    out[:] = cur

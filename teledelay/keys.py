@@ -1,0 +1,123 @@
+"""Typed, documented keys: the schema language of scenarios and controller gains.
+
+A :class:`Key` says what a scenario key holds, its default, its admissible range and
+what it means. :meth:`Key.check` turns a value read from TOML (or from ``--set``) into
+the typed value or raises :class:`ScenarioError` with one line naming the key.
+"""
+
+from dataclasses import dataclass, field
+import math
+
+__all__ = ["Key", "ScenarioError"]
+
+
+class ScenarioError(ValueError):
+    """A scenario (file, mapping or ``--set``) that cannot be run: one line, naming the key."""
+
+
+@dataclass(frozen=True)
+class Key:
+    """One scenario key.
+
+    Parameters
+    ----------
+    name : str
+        Key name within its section.
+    kind : {"float", "int", "bool", "str", "vector", "table"}
+        ``vector`` is a list of ``length`` floats; ``table`` a list of rows of
+        ``length`` floats.
+    default
+        Value when the scenario does not set it.
+    doc : str
+        One line: meaning and unit.
+    low, high : float, optional
+        Bounds; ``low_open`` / ``high_open`` make them strict.
+    choices : tuple of str, optional
+        Admissible strings for ``kind="str"``.
+    length : int, optional
+        Length of a vector, or of each row of a table.
+    """
+
+    name: str
+    kind: str
+    default: object
+    doc: str
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = False
+    choices: tuple = field(default_factory=tuple)
+    length: int | None = None
+
+    def describe_range(self):
+        if self.choices:
+            return "one of " + ", ".join(f'"{c}"' for c in self.choices)
+        parts = []
+        if self.low is not None:
+            parts.append(("> " if self.low_open else ">= ") + f"{self.low:g}")
+        if self.high is not None:
+            parts.append(("< " if self.high_open else "<= ") + f"{self.high:g}")
+        return " and ".join(parts)
+
+    def check(self, value, where):
+        """The typed value of ``value`` for this key, or :class:`ScenarioError`."""
+        kind = self.kind
+        if kind == "float":
+            return self._bounded(_as_float(value, where), where)
+        if kind == "int":
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ScenarioError(f"{where}: expected an integer, got {_show(value)}")
+            return int(self._bounded(value, where))
+        if kind == "bool":
+            if not isinstance(value, bool):
+                raise ScenarioError(f"{where}: expected true or false, got {_show(value)}")
+            return value
+        if kind == "str":
+            if not isinstance(value, str):
+                raise ScenarioError(f"{where}: expected a string, got {_show(value)}")
+            if self.choices and value not in self.choices:
+                raise ScenarioError(f"{where}: must be {self.describe_range()}, got \"{value}\"")
+            return value
+        if kind == "vector":
+            if not isinstance(value, (list, tuple)) or len(value) != self.length:
+                raise ScenarioError(
+                    f"{where}: expected a list of {self.length} numbers, got {_show(value)}")
+            return [self._bounded(_as_float(v, where), where) for v in value]
+        if kind == "table":
+            if not isinstance(value, (list, tuple)):
+                raise ScenarioError(f"{where}: expected a list of rows, got {_show(value)}")
+            rows = []
+            for i, row in enumerate(value):
+                if not isinstance(row, (list, tuple)) or len(row) != self.length:
+                    raise ScenarioError(
+                        f"{where}[{i}]: expected a row of {self.length} numbers, got {_show(row)}")
+                rows.append([_as_float(v, f"{where}[{i}]") for v in row])
+            return rows
+        raise AssertionError(f"unknown key kind {kind}")
+
+    def _bounded(self, v, where):
+        lo, hi = self.low, self.high
+        if lo is not None and (v < lo or (self.low_open and v == lo)):
+            raise ScenarioError(f"{where}: must be {self.describe_range()}, got {v:g}")
+        if hi is not None and (v > hi or (self.high_open and v == hi)):
+            raise ScenarioError(f"{where}: must be {self.describe_range()}, got {v:g}")
+        return v
+
+
+def _as_float(value, where):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ScenarioError(f"{where}: expected a number, got {_show(value)}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ScenarioError(f"{where}: expected a finite number, got {value!r}")
+    return v
+
+
+def _show(value):
+    if isinstance(value, str):
+        return f'the string "{value}"'
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, dict):
+        return "a table"
+    return repr(value)

@@ -1,0 +1,175 @@
+"""Figures of merit of one run, computed from its trace.
+
+Alignment under delay (``d1``, ``d2``: forward and backward delay in samples; ``R``:
+force scale; ``k``: sample index). Each pair is compared the way the proposed scheme
+means it to match, and every controller is measured the same way:
+
+``rms_position_error``
+    ``x_s,k`` against ``x_m,k-d1``: the slave should be where the master was when the
+    command it is executing was sent.
+``rms_contact_force_error``
+    ``f_e,k`` against ``R f_m,k-d1``: what the operator felt while sending the
+    command the slave executes now should be the contact force it produces (the
+    master force (46) is built on the prediction of ``f_e,k+d1``).
+``rms_slave_force_error``
+    ``f_s,k`` against ``R f_h,k-d1-1``: the objective ``f_s,k+1 = R f_h,k-d1``.
+
+RMS figures leave out every pair whose earlier sample falls in ``[0, transient)``
+(``metrics.transient``, 50 ms by default):
+the proposed master force has a one-sample spike of about ``(1 - R/Theta_gamma) Δf_h``
+when the hand force steps, which says nothing about the steady behaviour and is
+reported apart (``initial_fm_peak``, ``initial_fm_rms``). Forces are compared as
+vectors (Euclidean norm); steady-state values are means over the last
+``metrics.steady_window`` seconds.
+"""
+
+import math
+
+import numpy as np
+
+__all__ = ["compute_metrics", "FORCE_FLOOR"]
+
+FORCE_FLOOR = 0.01  # N: smallest force band used for settling
+
+
+def _norm(a, b):
+    return np.hypot(a, b)
+
+
+def _rms(v):
+    v = np.asarray(v, dtype=np.float64)
+    return float(np.sqrt(np.mean(v * v))) if v.size else None
+
+
+def _shifted(current, past, lag):
+    """Pairs ``(current[k], past[k - lag])`` for the valid ``k``."""
+    if lag >= current.size:
+        return current[:0], past[:0]
+    return current[lag:], past[: current.size - lag]
+
+
+def _settling(t, signals, end_window_start):
+    """Time after which every signal stays within its band of its final value.
+
+    ``signals``: list of ``(values, band)``. Returns ``(settled, settling_time)``;
+    ``settled`` is False when some signal is still outside its band inside the final
+    window, and then the settling time is None.
+    """
+    last_out = -1
+    for values, band in signals:
+        final = np.mean(values[t >= end_window_start])
+        outside = np.nonzero(np.abs(values - final) > band)[0]
+        if outside.size:
+            last_out = max(last_out, int(outside[-1]))
+    if last_out < 0:
+        return True, 0.0
+    if last_out + 1 >= t.size:
+        return False, None
+    settle = float(t[last_out + 1])
+    if settle > end_window_start:
+        return False, None
+    return True, settle
+
+
+def compute_metrics(trace, scenario, forward_delay_steps, backward_delay_steps, stable,
+                    status="completed"):
+    """The metrics dict of ``metrics.json`` for a trace (mapping of column -> array)."""
+    dt = scenario["simulation"]["dt"]
+    R = scenario["controller"].get("force_scale", 1.0)
+    mcfg = scenario["metrics"]
+    env = scenario["environment"]
+    t = trace["t"]
+    n = t.size
+    d1 = int(forward_delay_steps)
+    out = {
+        "stable": bool(stable),
+        "status": status,
+        "controller": scenario["controller"]["name"],
+        "samples": int(n),
+        "simulated_time": float(n * dt),
+        "forward_delay_steps": d1,
+        "backward_delay_steps": int(backward_delay_steps),
+    }
+    if n == 0:
+        return out
+    fm = _norm(trace["fmx"], trace["fmy"])
+    fe_x = trace["fex"]
+    contact = np.nonzero(fe_x > 0.0)[0]
+    first_contact = int(contact[0]) if contact.size else None
+    out["first_contact_time"] = float(t[first_contact]) if first_contact is not None else None
+
+    skip = min(int(round(mcfg["transient"] / dt)), n)
+    after = slice(skip, n)
+
+    # position tracking: x_s,k vs x_m,k-d1
+    xs_c, xm_p = _shifted(trace["xs"], trace["xm"], d1)
+    ys_c, ym_p = _shifted(trace["ys"], trace["ym"], d1)
+    e = _norm(xs_c - xm_p, ys_c - ym_p)[skip:]
+    out["rms_position_error"] = _rms(e)
+    # f_e,k vs R f_m,k-d1
+    fex_c, fmx_p = _shifted(trace["fex"], trace["fmx"], d1)
+    fey_c, fmy_p = _shifted(trace["fey"], trace["fmy"], d1)
+    e = _norm(fex_c - R * fmx_p, fey_c - R * fmy_p)[skip:]
+    out["rms_contact_force_error"] = _rms(e)
+    # f_s,k vs R f_h,k-d1-1
+    fsx_c, fhx_p = _shifted(trace["fsx"], trace["fhx"], d1 + 1)
+    fsy_c, fhy_p = _shifted(trace["fsy"], trace["fhy"], d1 + 1)
+    e = _norm(fsx_c - R * fhx_p, fsy_c - R * fhy_p)[skip:]
+    out["rms_slave_force_error"] = _rms(e)
+
+    # the force the operator feels in free motion
+    free_end = first_contact if first_contact is not None else n
+    out["free_motion_fm_rms"] = _rms(fm[skip:free_end]) if free_end > skip else None
+    out["free_motion_fm_peak"] = (float(np.max(fm[skip:free_end])) if free_end > skip else None)
+    out["initial_fm_rms"] = _rms(fm[:skip]) if skip else None
+    out["initial_fm_peak"] = float(np.max(fm[:skip])) if skip else None
+
+    # peaks
+    for name, (cx, cy) in {"fh": ("fhx", "fhy"), "fm": ("fmx", "fmy"), "fs": ("fsx", "fsy"),
+                           "fe": ("fex", "fey")}.items():
+        mag = _norm(trace[cx], trace[cy])
+        out[f"peak_{name}"] = float(np.max(mag))
+        out[f"peak_{name}_after_transient"] = float(np.max(mag[after])) if skip < n else None
+
+    # wall
+    if env["model"] == "wall":
+        pen = np.maximum(trace["xs"] - env["wall_x"], 0.0)
+        out["max_penetration"] = float(np.max(pen))
+    else:
+        pen = None
+        out["max_penetration"] = None
+
+    # steady state over the final window
+    window_start = max(t[-1] - mcfg["steady_window"], 0.0)
+    last = t >= window_start
+    for col in ("xm", "ym", "xs", "ys", "fhx", "fmx", "fsx", "fex"):
+        out[f"steady_{col}"] = float(np.mean(trace[col][last]))
+    if pen is not None:
+        out["steady_penetration"] = float(np.mean(pen[last]))
+    fe_ss, fm_ss = out["steady_fex"], out["steady_fmx"]
+    fh_ss, fs_ss = out["steady_fhx"], out["steady_fsx"]
+    out["steady_contact_force_mismatch"] = (abs(fe_ss - R * fm_ss) / abs(fe_ss)
+                                            if abs(fe_ss) > 1e-9 else None)
+    out["steady_slave_force_mismatch"] = (abs(fs_ss - R * fh_ss) / abs(R * fh_ss)
+                                          if abs(fh_ss) > 1e-9 else None)
+
+    # settling: positions within position_tolerance, forces within force_tolerance
+    ptol = mcfg["position_tolerance"]
+    signals = [(trace["xs"], ptol), (trace["xm"], ptol), (trace["ys"], ptol),
+               (trace["ym"], ptol)]
+    for col in ("fex", "fhx"):
+        final = abs(float(np.mean(trace[col][last])))
+        signals.append((trace[col], max(FORCE_FLOOR, mcfg["force_tolerance"] * final)))
+    if stable and t[-1] - window_start > 0:
+        settled, settling_time = _settling(t, signals, window_start)
+    else:
+        settled, settling_time = False, None
+    out["settled"] = bool(settled)
+    out["settling_time"] = settling_time
+    return {k: _clean(v) for k, v in out.items()}
+
+
+def _clean(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v

@@ -1,0 +1,120 @@
+"""Figures: one run (``plot.png``) and the paper's six-panel comparison.
+
+The proposed master force carries a one-sample spike when the hand force steps (see
+``docs/derivation.md``, "the feed-through"). Autoscaling on it would flatten every
+other curve, so the force axes are scaled on the samples after the first
+``metrics.transient`` seconds and anything off scale is named in the panel.
+"""
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+__all__ = ["plot_run", "plot_comparison"]
+
+COLORS = {"master": "#1f77b4", "slave": "#d62728", "hand": "#2ca02c", "env": "#9467bd"}
+
+
+def _limits(t, series, transient):
+    keep = t >= transient
+    if not np.any(keep):
+        keep = np.ones_like(t, dtype=bool)
+    vals = np.concatenate([np.asarray(s)[keep] for s in series])
+    vals = vals[np.isfinite(vals)]
+    if vals.size == 0:
+        return -1.0, 1.0
+    lo, hi = float(vals.min()), float(vals.max())
+    span = hi - lo
+    pad = 0.08 * span if span > 0 else max(abs(hi), 1e-3) * 0.1
+    return lo - pad, hi + pad
+
+
+def _off_scale_note(ax, t, named_series, lims):
+    lo, hi = lims
+    notes = []
+    for label, s in named_series:
+        s = np.asarray(s)
+        bad = np.nonzero((s < lo) | (s > hi))[0]
+        if bad.size:
+            i = bad[np.argmax(np.abs(s[bad]))]
+            notes.append(f"{label} reaches {s[i]:.3g} N at t = {t[i]:.3f} s (off scale)")
+    if notes:
+        ax.text(0.99, 0.04, "\n".join(notes), transform=ax.transAxes, ha="right", va="bottom",
+                fontsize=7, color="0.3")
+
+
+def _positions(ax, res, title=None):
+    tr = res.trace
+    t = tr["t"]
+    ax.plot(t, tr["xm"], color=COLORS["master"], label="$x_m$ (master)")
+    ax.plot(t, tr["xs"], color=COLORS["slave"], label="$x_s$ (slave)", ls="--")
+    ax.plot(t, tr["ym"], color=COLORS["master"], lw=0.8, alpha=0.6, label="$y_m$")
+    ax.plot(t, tr["ys"], color=COLORS["slave"], lw=0.8, alpha=0.6, ls="--", label="$y_s$")
+    env = res.scenario["environment"]
+    if env["model"] == "wall":
+        ax.axhline(env["wall_x"], color="0.5", lw=0.8, ls=":", label="wall")
+    ax.set_ylabel("position (m)")
+    ax.legend(loc="lower right", fontsize=7, ncol=3)
+    if title:
+        ax.set_title(title, fontsize=9)
+
+
+def _forces(ax, res, first, second, transient):
+    tr = res.trace
+    t = tr["t"]
+    (c1, l1, col1), (c2, l2, col2) = first, second
+    lims = _limits(t, [tr[c1], tr[c2]], transient)
+    ax.plot(t, tr[c1], color=col1, label=l1)
+    ax.plot(t, tr[c2], color=col2, label=l2, ls="--")
+    ax.set_ylim(*lims)
+    _off_scale_note(ax, t, [(l1, tr[c1]), (l2, tr[c2])], lims)
+    ax.set_ylabel("force, x (N)")
+    ax.legend(loc="upper right", fontsize=7)
+
+
+def _panel_column(axes, res, title):
+    transient = res.scenario["metrics"]["transient"]
+    _positions(axes[0], res, title)
+    _forces(axes[1], res, ("fmx", "$F_m$ (master)", COLORS["master"]),
+            ("fex", "$F_e$ (environment)", COLORS["env"]), transient)
+    _forces(axes[2], res, ("fhx", "$F_h$ (hand)", COLORS["hand"]),
+            ("fsx", "$F_s$ (slave)", COLORS["slave"]), transient)
+    axes[2].set_xlabel("time (s)")
+    for ax in axes:
+        ax.grid(True, lw=0.3, alpha=0.5)
+        ax.set_xlim(res.trace["t"][0], res.trace["t"][-1] if res.trace["t"].size else 1)
+    if not res.stable:
+        axes[0].text(0.02, 0.95, f"unstable ({res.metrics['status']}): stopped early",
+                     transform=axes[0].transAxes, ha="left", va="top", color="red", fontsize=8,
+                     bbox=dict(facecolor="white", edgecolor="red", alpha=0.9))
+
+
+def _run_title(res):
+    sc = res.scenario
+    return (f"{sc.get('_label', '')}: {res.controller}, delay {sc['delay']['forward']:g} s / "
+            f"{sc['delay']['backward']:g} s, T = {sc['simulation']['dt'] * 1e3:g} ms")
+
+
+def plot_run(res, path):
+    """Positions and forces of one run against time, three panels, to ``path``."""
+    fig, axes = plt.subplots(3, 1, figsize=(7.5, 7.5), sharex=True)
+    _panel_column(axes, res, _run_title(res))
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_comparison(proposed, compared, path, title):
+    """The paper's layout: (a) (c) (e) proposed on the left, (b) (d) (f) compared right."""
+    fig, axes = plt.subplots(3, 2, figsize=(12, 8.5), sharex=True)
+    _panel_column(axes[:, 0], proposed, f"proposed ({proposed.controller})")
+    _panel_column(axes[:, 1], compared, f"compared ({compared.controller})")
+    for ax, letter in zip(axes.ravel(), "abcdef"):
+        ax.text(0.01, 0.97, f"({letter})", transform=ax.transAxes, va="top", fontsize=9,
+                fontweight="bold")
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -1,0 +1,95 @@
+"""The result of one run, and the files ``teledelay run`` writes for it."""
+
+import json
+import os
+import pathlib
+import tempfile
+
+import numpy as np
+
+__all__ = ["Result", "write_run"]
+
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
+class Result:
+    """What :func:`teledelay.simulate` returns.
+
+    Attributes
+    ----------
+    scenario : dict
+        The fully resolved scenario that ran.
+    trace : dict of str -> ndarray
+        One entry per trace column (``t, xm, ym, xs, ys, fhx, ...`` and the
+        controller's internal signals), one value per control sample.
+    metrics : dict
+        The figures of merit (see :mod:`teledelay.metrics`), as in ``metrics.json``.
+    """
+
+    def __init__(self, scenario, trace, metrics):
+        self.scenario = scenario
+        self.trace = trace
+        self.metrics = metrics
+
+    @property
+    def stable(self):
+        """False if the run diverged and was stopped early."""
+        return bool(self.metrics["stable"])
+
+    @property
+    def controller(self):
+        return self.scenario["controller"]["name"]
+
+    @property
+    def warnings(self):
+        return list(self.metrics.get("warnings", []))
+
+    def __repr__(self):
+        return (f"<Result {self.scenario.get('_label', '')} controller={self.controller} "
+                f"samples={self.metrics['samples']} stable={self.stable}>")
+
+
+def _atomic_write(path, writer, mode="w"):
+    """Write through a temporary file beside ``path`` and rename it into place."""
+    path = pathlib.Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        os.chmod(tmp, 0o666 & ~_UMASK)
+        with os.fdopen(fd, mode) as fh:
+            writer(fh)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def write_trace_csv(result, path):
+    columns = list(result.trace)
+    data = np.column_stack([result.trace[c] for c in columns]) if columns else np.zeros((0, 0))
+
+    def writer(fh):
+        fh.write(",".join(columns) + "\n")
+        np.savetxt(fh, data, delimiter=",", fmt="%.10g")
+
+    _atomic_write(path, writer)
+
+
+def write_run(result, out_dir, plot=True):
+    """Write ``trace.csv``, ``metrics.json``, ``scenario.toml`` and ``plot.png``."""
+    from .scenario import to_toml
+
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_trace_csv(result, out / "trace.csv")
+    _atomic_write(out / "metrics.json",
+                  lambda fh: fh.write(json.dumps(result.metrics, indent=2) + "\n"))
+    _atomic_write(out / "scenario.toml", lambda fh: fh.write(to_toml(result.scenario)))
+    if plot:
+        from .plots import plot_run
+
+        plot_run(result, out / "plot.png")
+    return out

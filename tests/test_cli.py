@@ -1,0 +1,84 @@
+"""The command line: exit codes, one-line errors, the files of a run."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from teledelay.cli import main
+
+RUN_FILES = {"trace.csv", "metrics.json", "scenario.toml", "plot.png"}
+
+
+def test_list_names_scenarios_and_controllers(capsys):
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out
+    for name in ("paper-fig3", "paper-fig4", "adaptive", "fixed", "pd-damping"):
+        assert name in out
+
+
+def test_run_writes_the_four_files(tmp_path, capsys):
+    out = tmp_path / "deep" / "fig3"
+    assert main(["run", "paper-fig3", "--out", str(out), "--set", "simulation.duration=2"]) == 0
+    assert {p.name for p in out.iterdir()} == RUN_FILES
+    header = (out / "trace.csv").read_text().splitlines()[0].split(",")
+    assert header[:13] == ["t", "xm", "ym", "xs", "ys", "fhx", "fhy", "fmx", "fmy", "fsx", "fsy",
+                           "fex", "fey"]
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["stable"] is True
+    assert "duration = 2.0" in (out / "scenario.toml").read_text()
+    assert "rms_position_error" in capsys.readouterr().out
+
+
+def test_run_pd_damping_on_figure_4(tmp_path):
+    out = tmp_path / "fig4"
+    assert main(["run", "paper-fig4", "--controller", "pd-damping", "--out", str(out),
+                 "--set", "simulation.duration=1"]) == 0
+    assert {p.name for p in out.iterdir()} == RUN_FILES
+    assert 'name = "pd-damping"' in (out / "scenario.toml").read_text()
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["run", "paper-fig9"], "paper-fig9"),
+    (["run", "paper-fig3", "--controller", "nope"], "nope"),
+    (["run", "paper-fig3", "--set", "delay.forward=-1"], "delay.forward"),
+    (["run", "paper-fig3", "--set", "delay.foward=1"], "delay.foward"),
+    (["run", "paper-fig3", "--set", "operator.target=[0.7, 0]"], "operator.target"),
+    (["run", "paper-fig3", "--set", "simulation.dt"], "simulation.dt"),
+    (["reproduce", "--set", "impedance.m=0"], "impedance.m"),
+])
+def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys, args, needle):
+    out = tmp_path / "never"
+    assert main(args + ["--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert needle in err
+    assert not out.exists()
+
+
+def test_console_script_exit_status(tmp_path):
+    cmd = [sys.executable, "-m", "teledelay.cli", "run", "paper-fig3", "--set",
+           "master.m1=0", "--out", str(tmp_path / "x")]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == "teledelay: error: master.m1: must be > 0, got 0"
+    proc = subprocess.run([sys.executable, "-m", "teledelay.cli", "frobnicate"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_unstable_run_is_still_a_success_and_says_so(tmp_path, capsys):
+    # P+d with almost no damping on the 0.8 s delay and a stiff coupling diverges
+    out = tmp_path / "unstable"
+    code = main(["run", "paper-fig4", "--controller", "pd-damping", "--out", str(out),
+                 "--set", "controller.master_damping=0", "--set", "controller.slave_damping=0",
+                 "--set", "controller.master_stiffness=400",
+                 "--set", "controller.slave_stiffness=400"])
+    assert code == 0
+    captured = capsys.readouterr()
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["stable"] is False
+    assert "unstable" in captured.err
+    assert metrics["samples"] < 20000
+    assert {p.name for p in out.iterdir()} == RUN_FILES
