@@ -428,7 +428,7 @@ def describe_keys():
     rows("", TOP_LEVEL)
     for name, keys in SECTIONS.items():
         rows(f"{name}.", keys)
-    lines.append(f"| `controller.name` | `\"adaptive\"` | one of "
+    lines.append("| `controller.name` | `\"adaptive\"` | one of "
                  + ", ".join(f'"{n}"' for n in CONTROLLERS) + " | the controller that runs |")
     for name, spec in CONTROLLERS.items():
         lines.append("")

@@ -47,6 +47,25 @@ def parameter_lyapunov(half, theta_true):
     return float(err @ np.linalg.solve(est.P, err))
 
 
+def lyapunov_history(overrides):
+    """V_k every 10 samples over 3 s of the paper's Figure 3 scenario."""
+    sc = load_scenario("paper-fig3", overrides={"simulation.duration": 3.0, **overrides})
+    loop = build_loop(sc)
+    sim = Simulator(loop)
+    theta_m = loop.setup.master["theta_true"]
+    theta_s = loop.setup.slave["theta_true"]
+
+    def value():
+        return parameter_lyapunov(loop.master, theta_m) + parameter_lyapunov(loop.slave, theta_s)
+
+    v = [value()]
+    while not sim.done:
+        sim.advance(10)
+        v.append(value())
+    assert sim.status == 0
+    return np.array(v)
+
+
 def test_theorem_1_functional_never_increases_with_exact_regressor_data():
     """V_k = |theta_m error|^2_{P_m^-1} + |theta_s error|^2_{P_s^-1} in the full loop.
 
@@ -54,17 +73,7 @@ def test_theorem_1_functional_never_increases_with_exact_regressor_data():
     Y(q, qd, qdd) theta = tau + s J^T f is exact, and V_k must not grow (Theorem 1,
     with the slave estimator indexed without the spurious d1, D3).
     """
-    sc = load_scenario("paper-fig3", overrides={"simulation.duration": 3.0})
-    loop = build_loop(sc)
-    sim = Simulator(loop)
-    theta_m = loop.setup.master["theta_true"]
-    theta_s = loop.setup.slave["theta_true"]
-    v = [parameter_lyapunov(loop.master, theta_m) + parameter_lyapunov(loop.slave, theta_s)]
-    while not sim.done:
-        sim.advance(10)
-        v.append(parameter_lyapunov(loop.master, theta_m) + parameter_lyapunov(loop.slave, theta_s))
-    v = np.array(v)
-    assert sim.status == 0
+    v = lyapunov_history({})
     increase = np.diff(v)
     assert np.all(increase <= 1e-9 * v[:-1] + 1e-12), increase.max()
     assert v[-1] < 0.1 * v[0]  # and it does decrease: the estimates converge
@@ -84,14 +93,5 @@ def test_adaptation_removes_the_gravity_sag_that_the_fixed_model_leaves():
 
 def test_with_differenced_accelerations_the_data_are_not_exact_and_the_functional_can_grow():
     # the counterpart of the test above: it is the exactness of the data that matters
-    sc = load_scenario("paper-fig3", overrides={"simulation.duration": 3.0,
-                                                "controller.acceleration": "difference"})
-    loop = build_loop(sc)
-    sim = Simulator(loop)
-    theta_m = loop.setup.master["theta_true"]
-    theta_s = loop.setup.slave["theta_true"]
-    v = [parameter_lyapunov(loop.master, theta_m) + parameter_lyapunov(loop.slave, theta_s)]
-    while not sim.done:
-        sim.advance(10)
-        v.append(parameter_lyapunov(loop.master, theta_m) + parameter_lyapunov(loop.slave, theta_s))
+    v = lyapunov_history({"controller.acceleration": "difference"})
     assert np.max(np.diff(v)) > 1e-6 * v[0]

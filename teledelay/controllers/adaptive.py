@@ -34,7 +34,7 @@ from .local import (ACCELERATION_SOURCES, end_effector_state, local_adapt, local
 from .predictor import make_window, window_apply, window_fill, window_slide
 from .rls import make_rls, rls_update
 
-__all__ = ["SPEC", "KEYS", "build_slave_half", "filter_coefficient"]
+__all__ = ["SPEC", "KEYS", "build_slave_half", "design_for", "filter_coefficient"]
 
 # --------------------------------------------------------------------------- keys
 
@@ -60,6 +60,13 @@ KEYS = SHARED_KEYS + (
         "acceleration used by the adaptation: an ideal accelerometer, or the difference "
         "of sampled velocities", choices=ACCELERATION_SOURCES),
 )
+
+
+def design_for(setup):
+    """The fictitious-controller design of a run (shared by both halves, and ``fixed``)."""
+    g = setup.gains
+    return make_design(setup.impedance_m, setup.impedance_b, setup.dt, g["slave_stiffness"],
+                       g["slave_damping"], g["force_scale"])
 
 
 def filter_coefficient(time_constant, dt):
@@ -98,6 +105,26 @@ def _environment_model_map(p, s):
 
 
 @kernel
+def master_command(p, s, q, qd, f_h, tau, force, log):
+    """From the prediction to the torque, shared by the ``adaptive`` and ``fixed`` masters.
+
+    Needs ``s.chi_m``, the predicted ``s.chi_pred`` and ``s.fe_hat``; writes the master
+    force (46) (derived, D4-D5) into ``force``, the torque of the local controller into
+    ``tau`` and the prediction into ``log[0:4]``.
+    """
+    a = p.filter_alpha
+    for i in range(2):
+        s.fh_target[i] += a * (f_h[i] - s.fh_target[i])
+    master_force(p.design, s.chi_m, s.chi_pred, f_h, s.fh_target, s.fe_hat, force)  # (46)
+    master_impedance_acceleration(p.design, s.chi_m, f_h, force, s.xdd)            # (13)
+    local_torque(p.local, s.local, q, qd, s.xdd, f_h, tau)      # (26), D1-D2
+    log[0] = s.fe_hat[0]
+    log[1] = s.fe_hat[1]
+    log[2] = s.chi_pred[0]
+    log[3] = s.chi_pred[1]
+
+
+@kernel
 def adaptive_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
     q = meas[0:2]
     qd = meas[2:4]
@@ -119,20 +146,11 @@ def adaptive_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
         for j in range(4):
             acc += th[4 * i + j] * s.chi_pred[j]
         s.fe_hat[i] = acc
-    a = p.filter_alpha
-    for i in range(2):
-        s.fh_target[i] += a * (f_h[i] - s.fh_target[i])
-    master_force(p.design, s.chi_m, s.chi_pred, f_h, s.fh_target, s.fe_hat, force)  # (46)
-    master_impedance_acceleration(p.design, s.chi_m, f_h, force, s.xdd)            # (13)
-    local_torque(p.local, s.local, q, qd, s.xdd, f_h, tau)       # (26), D1-D2
+    master_command(p, s, q, qd, f_h, tau, force, log)            # (46), (13), (26)
     _environment_model_map(p, s)                                 # (43)
     window_slide(s.window, s.A, s.b)
     for j in range(4):
         tx[j] = s.chi_m[j]
-    log[0] = s.fe_hat[0]
-    log[1] = s.fe_hat[1]
-    log[2] = s.chi_pred[0]
-    log[3] = s.chi_pred[1]
     log[4] = th[0]
     log[5] = th[2]
     for j in range(5):
@@ -144,8 +162,7 @@ register_half(AdaptiveMasterState, adaptive_master_step)
 
 def build_master_half(setup):
     g = setup.gains
-    design = make_design(setup.impedance_m, setup.impedance_b, setup.dt, g["slave_stiffness"],
-                         g["slave_damping"], g["force_scale"])
+    design = design_for(setup)
     arm = setup.master
     lp, ls = make_local(arm["l1"], arm["l2"], arm["x0"], +1.0, arm["theta_model"],
                         g["covariance"], adapt=True, acceleration=g["acceleration"],
@@ -196,8 +213,7 @@ register_half(ImpedanceSlaveState, impedance_slave_step)
 def build_slave_half(setup, adapt=True):
     """The slave half shared by ``adaptive`` and ``fixed``: local impedance + PD (17)."""
     g = setup.gains
-    design = make_design(setup.impedance_m, setup.impedance_b, setup.dt, g["slave_stiffness"],
-                         g["slave_damping"], g["force_scale"])
+    design = design_for(setup)
     arm = setup.slave
     lp, ls = make_local(arm["l1"], arm["l2"], arm["x0"], -1.0, arm["theta_model"],
                         g.get("covariance", 1.0), adapt=adapt,

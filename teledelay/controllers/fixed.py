@@ -18,10 +18,10 @@ import numpy as np
 
 from .._jit import kernel
 from ..models.environment import contact_force
-from .adaptive import SHARED_KEYS, build_slave_half, filter_coefficient
+from .adaptive import (SHARED_KEYS, build_slave_half, design_for, filter_coefficient,
+                       master_command)
 from .base import ControllerHalf, ControllerSpec, register_half
-from .fictitious import make_design, master_force, master_impedance_acceleration
-from .local import end_effector_state, local_torque, make_local
+from .local import end_effector_state, make_local
 
 __all__ = ["SPEC"]
 
@@ -76,20 +76,11 @@ def known_model_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
     end_effector_state(p.local, s.local, q, qd, s.chi_m)
     _predict_known(p, s, k, rx[0:4])                              # (24)
     contact_force(p.environment, s.chi_pred[0:2], s.chi_pred[2:4], s.fe_hat)
-    a = p.filter_alpha
-    for i in range(2):
-        s.fh_target[i] += a * (f_h[i] - s.fh_target[i])
-    master_force(p.design, s.chi_m, s.chi_pred, f_h, s.fh_target, s.fe_hat, force)  # (25)
-    master_impedance_acceleration(p.design, s.chi_m, f_h, force, s.xdd)            # (13)
-    local_torque(p.local, s.local, q, qd, s.xdd, f_h, tau)        # (9), D1-D2
+    master_command(p, s, q, qd, f_h, tau, force, log)            # (25), (13), (9)
     d = s.history.shape[0]
     for j in range(4):
         s.history[k % d, j] = s.chi_m[j]
         tx[j] = s.chi_m[j]
-    log[0] = s.fe_hat[0]
-    log[1] = s.fe_hat[1]
-    log[2] = s.chi_pred[0]
-    log[3] = s.chi_pred[1]
 
 
 register_half(KnownModelMasterState, known_model_master_step)
@@ -97,16 +88,16 @@ register_half(KnownModelMasterState, known_model_master_step)
 
 def build(setup):
     g = setup.gains
-    design = make_design(setup.impedance_m, setup.impedance_b, setup.dt, g["slave_stiffness"],
-                         g["slave_damping"], g["force_scale"])
+    design = design_for(setup)
     arm = setup.master
     lp, ls = make_local(arm["l1"], arm["l2"], arm["x0"], +1.0, arm["theta_model"], 1.0,
                         adapt=False, dt=setup.dt)
     d = setup.forward_delay_steps + setup.backward_delay_steps
     params = KnownModelMasterParams(lp, design, setup.environment,
-                          filter_coefficient(g["force_filter"], setup.dt))
+                                    filter_coefficient(g["force_filter"], setup.dt))
     state = KnownModelMasterState(ls, np.zeros(4), np.zeros((d, 4)), np.zeros(4), np.zeros(2),
-                        np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(4))
+                                  np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2),
+                                  np.zeros(4))
     master = ControllerHalf("master", params, state, tx_width=4, signals=MASTER_SIGNALS)
     return master, build_slave_half(setup, adapt=False)
 
