@@ -18,7 +18,7 @@ import pathlib
 
 import numba
 
-__all__ = ["kernel", "cache_dir"]
+__all__ = ["kernel", "inline_kernel", "cache_dir"]
 
 _PACKAGE = pathlib.Path(__file__).resolve().parent
 
@@ -64,3 +64,13 @@ def kernel(fn):
     simulator's divergence check then catches) rather than raise inside the loop.
     """
     return numba.njit(cache=True, error_model="numpy")(fn)
+
+
+def inline_kernel(fn):
+    """:func:`kernel`, inlined into its callers at numba's IR level.
+
+    For the small functions of the innermost loop (the plant is evaluated sixteen times
+    per control period): inlined, the reference counts of the arrays they are handed
+    cancel out instead of costing an atomic operation per array per call.
+    """
+    return numba.njit(cache=True, error_model="numpy", inline="always")(fn)

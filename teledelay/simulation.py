@@ -31,13 +31,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._jit import kernel
+from ._jit import inline_kernel, kernel
 from .channel import channel_receive, channel_send, constant_schedule, delay_samples, make_channel
 from .controllers import CONTROLLERS, LoopSetup, half_step
 from .controllers.base import MEAS_WIDTH
-from .models.arm import base_parameters, forward_dynamics, forward_kinematics, inverse_kinematics, jacobian
-from .models.environment import contact_force, make_environment
-from .models.operator import hand_force, make_operator
+from .models.arm import accelerations, base_parameters, end_effector, inverse_kinematics
+from .models.environment import contact_force_xy, make_environment
+from .models.operator import hand_force_xy, make_operator
 
 __all__ = ["TRACE_COLUMNS", "Loop", "Simulator", "build_loop", "run_loop", "simulate", "STATUS"]
 
@@ -50,58 +50,74 @@ STATUS = ("completed", "non-finite state", "end-effector speed beyond simulation
 World = namedtuple("World", ["master_theta", "master_l1", "master_l2", "master_x0",
                              "slave_theta", "slave_l1", "slave_l2", "slave_x0",
                              "operator", "environment", "dt", "substeps", "max_speed", "max_force"])
-World.__doc__ = """The physical part of the loop: both arms (true parameters), the hand
-and the environment, and the plant integration settings."""
+World.__doc__ = """The physical part of the loop: both arms (true parameters ``theta`` and
+start positions ``x0`` as tuples of floats), the hand and the environment, and the plant
+integration settings."""
 
 
 # --------------------------------------------------------------------------- plant
 
-@kernel
-def _arm_acceleration(theta, l1, l2, q, qd, tau, f_ext, sign, J, gen, out):
-    """``qdd`` of one arm under ``tau + sign J^T f_ext``, eqs. (1)-(2)."""
-    jacobian(l1, l2, q, J)
-    gen[0] = tau[0] + sign * (J[0, 0] * f_ext[0] + J[1, 0] * f_ext[1])
-    gen[1] = tau[1] + sign * (J[0, 1] * f_ext[0] + J[1, 1] * f_ext[1])
-    forward_dynamics(theta, q, qd, gen, out)
+@inline_kernel
+def _hand_state(l1, l2, x0, q1, q2, qd1, qd2):
+    """Trig of ``q`` and the hand's displacement from ``x0`` and velocity."""
+    c1 = math.cos(q1)
+    s1 = math.sin(q1)
+    c2 = math.cos(q2)
+    s2 = math.sin(q2)
+    x, y, xd, yd = end_effector(l1, l2, c1, s1, c2, s2, qd1, qd2)
+    return c1, s1, c2, s2, x - x0[0], y - x0[1], xd, yd
 
 
-@kernel
-def _ee_state(l1, l2, x0, q, qd, J, out):
-    forward_kinematics(l1, l2, q, out[0:2])
-    out[0] -= x0[0]
-    out[1] -= x0[1]
-    jacobian(l1, l2, q, J)
-    out[2] = J[0, 0] * qd[0] + J[0, 1] * qd[1]
-    out[3] = J[1, 0] * qd[0] + J[1, 1] * qd[1]
+@inline_kernel
+def _arm_qdd(theta, l1, l2, c1, s1, c2, s2, qd1, qd2, tau, sign, fx, fy):
+    """``qdd`` of one arm under ``tau + sign J^T f``, eqs. (1)-(2)."""
+    # J^T f with J = [[-l1 s1, -l2 s2], [l1 c1, l2 c2]]
+    g1 = tau[0] + sign * (-l1 * s1 * fx + l1 * c1 * fy)
+    g2 = tau[1] + sign * (-l2 * s2 * fx + l2 * c2 * fy)
+    return accelerations(theta, c1, s1, c2, s2, qd1, qd2, g1, g2)
 
 
-@kernel
-def _derivative(w, t, y, tau_m, tau_s, dy, scratch):
-    """``dy = f(t, y)`` for the plant with the torques held."""
-    J = scratch.J
-    xm = scratch.chi_m
-    xs = scratch.chi_s
-    _ee_state(w.master_l1, w.master_l2, w.master_x0, y[0:2], y[2:4], J, xm)
-    _ee_state(w.slave_l1, w.slave_l2, w.slave_x0, y[4:6], y[6:8], J, xs)
-    hand_force(w.operator, t, xm[0:2], xm[2:4], scratch.hand, scratch.f_h)
-    contact_force(w.environment, xs[0:2], xs[2:4], scratch.f_e)
+@inline_kernel
+def _derivative(w, t, y, tau_m, tau_s, dy, sc):
+    """``dy = f(t, y)`` for the plant ``y = [q_m, qd_m, q_s, qd_s]`` with the torques held.
+
+    The hand force acts on the master (``+J^T f_h``), the contact force on the slave
+    (``-J^T f_e``), each from its hand's displacement from the start pose. Leaves each
+    hand's ``[x, y, xd, yd, fx, fy]`` in ``sc.ee_m``, ``sc.ee_s``.
+    """
+    l1, l2 = w.master_l1, w.master_l2
+    c1, s1, c2, s2, x, yy, xd, yd = _hand_state(l1, l2, w.master_x0, y[0], y[1], y[2], y[3])
+    fx, fy = hand_force_xy(w.operator, t, x, yy, xd, yd)
+    _store(sc.ee_m, x, yy, xd, yd, fx, fy)
     dy[0] = y[2]
     dy[1] = y[3]
+    dy[2], dy[3] = _arm_qdd(w.master_theta, l1, l2, c1, s1, c2, s2, y[2], y[3], tau_m, 1.0,
+                            fx, fy)
+    l1, l2 = w.slave_l1, w.slave_l2
+    c1, s1, c2, s2, x, yy, xd, yd = _hand_state(l1, l2, w.slave_x0, y[4], y[5], y[6], y[7])
+    fx, fy = contact_force_xy(w.environment, x, xd)
+    _store(sc.ee_s, x, yy, xd, yd, fx, fy)
     dy[4] = y[6]
     dy[5] = y[7]
-    _arm_acceleration(w.master_theta, w.master_l1, w.master_l2, y[0:2], y[2:4], tau_m,
-                      scratch.f_h, 1.0, J, scratch.gen, dy[2:4])
-    _arm_acceleration(w.slave_theta, w.slave_l1, w.slave_l2, y[4:6], y[6:8], tau_s,
-                      scratch.f_e, -1.0, J, scratch.gen, dy[6:8])
+    dy[6], dy[7] = _arm_qdd(w.slave_theta, l1, l2, c1, s1, c2, s2, y[6], y[7], tau_s, -1.0,
+                            fx, fy)
 
 
-Scratch = namedtuple("Scratch", ["J", "chi_m", "chi_s", "hand", "f_h", "f_e", "gen", "k1", "k2",
-                                 "k3", "k4", "ytmp"])
+@inline_kernel
+def _store(out, x, y, xd, yd, fx, fy):
+    out[0] = x
+    out[1] = y
+    out[2] = xd
+    out[3] = yd
+    out[4] = fx
+    out[5] = fy
+
+
+Scratch = namedtuple("Scratch", ["ee_m", "ee_s", "k1", "k2", "k3", "k4", "ytmp"])
 
 
 def _make_scratch():
-    return Scratch(np.zeros((2, 2)), np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(2),
-                   np.zeros(2), np.zeros(2), np.zeros(8), np.zeros(8), np.zeros(8), np.zeros(8),
+    return Scratch(np.zeros(6), np.zeros(6), np.zeros(8), np.zeros(8), np.zeros(8), np.zeros(8),
                    np.zeros(8))
 
 
@@ -133,7 +149,7 @@ def integrate_plant(w, t, y, tau_m, tau_s, sc):
 # --------------------------------------------------------------------------- loop
 
 Wires = namedtuple("Wires", ["meas_m", "meas_s", "rx_m", "rx_s", "tx_m", "tx_s", "tau_m",
-                             "tau_s", "f_m", "f_s", "f_h", "f_e", "qdd_m", "qdd_s", "J", "gen"])
+                             "tau_s", "f_m", "f_s", "f_h", "f_e", "qdd_m", "qdd_s"])
 Wires.__doc__ = """The signals between the blocks, kept between samples.
 
 ``qdd_m``, ``qdd_s`` are the accelerometers, read right after each torque update and
@@ -145,7 +161,7 @@ def _make_wires(forward_width, backward_width):
     z = np.zeros
     return Wires(z(MEAS_WIDTH), z(MEAS_WIDTH), z(backward_width), z(forward_width),
                  z(forward_width), z(backward_width), z(2), z(2), z(2), z(2), z(2), z(2), z(2),
-                 z(2), z((2, 2)), z(2))
+                 z(2))
 
 
 @kernel
@@ -155,16 +171,13 @@ def _run(w, mp, ms, sp, ss, fwd, bwd, y, wires, sc, k0, k1, trace, mlog, slog):
     rx_m, rx_s, tx_m, tx_s = wires.rx_m, wires.rx_s, wires.tx_m, wires.tx_s
     tau_m, tau_s, f_m, f_s = wires.tau_m, wires.tau_s, wires.f_m, wires.f_s
     f_h, f_e, qdd_m, qdd_s = wires.f_h, wires.f_e, wires.qdd_m, wires.qdd_s
-    J, gen = wires.J, wires.gen
     for k in range(k0, k1):
         t = k * w.dt
-        # 1. sensors at t_k
-        _derivative(w, t, y, tau_m, tau_s, sc.k1, sc)  # evaluates f_h, f_e and the ee states
-        f_h[0] = sc.f_h[0]
-        f_h[1] = sc.f_h[1]
-        f_e[0] = sc.f_e[0]
-        f_e[1] = sc.f_e[1]
+        # 1. sensors at t_k (one plant evaluation gives the hand states and forces)
+        _derivative(w, t, y, tau_m, tau_s, sc.k1, sc)
         for i in range(2):
+            f_h[i] = sc.ee_m[4 + i]
+            f_e[i] = sc.ee_s[4 + i]
             meas_m[i] = y[i]
             meas_m[2 + i] = y[2 + i]
             meas_m[4 + i] = qdd_m[i]
@@ -181,16 +194,18 @@ def _run(w, mp, ms, sp, ss, fwd, bwd, y, wires, sc, k0, k1, trace, mlog, slog):
         half_step(sp, ss, k, meas_s, rx_s, rx_step_s, tau_s, f_s, tx_s, slog[k])
         channel_send(fwd, k, tx_m)
         channel_send(bwd, k, tx_s)
-        _arm_acceleration(w.master_theta, w.master_l1, w.master_l2, y[0:2], y[2:4], tau_m, f_h,
-                          1.0, J, gen, qdd_m)
-        _arm_acceleration(w.slave_theta, w.slave_l1, w.slave_l2, y[4:6], y[6:8], tau_s, f_e,
-                          -1.0, J, gen, qdd_s)
+        # accelerometers, read right after the torque update: qdd(t_k+) under tau_k
+        _derivative(w, t, y, tau_m, tau_s, sc.k2, sc)
+        qdd_m[0] = sc.k2[2]
+        qdd_m[1] = sc.k2[3]
+        qdd_s[0] = sc.k2[6]
+        qdd_s[1] = sc.k2[7]
         row = trace[k]
         row[0] = t
-        row[1] = sc.chi_m[0]
-        row[2] = sc.chi_m[1]
-        row[3] = sc.chi_s[0]
-        row[4] = sc.chi_s[1]
+        row[1] = sc.ee_m[0]
+        row[2] = sc.ee_m[1]
+        row[3] = sc.ee_s[0]
+        row[4] = sc.ee_s[1]
         row[5] = f_h[0]
         row[6] = f_h[1]
         row[7] = f_m[0]
@@ -206,8 +221,8 @@ def _run(w, mp, ms, sp, ss, fwd, bwd, y, wires, sc, k0, k1, trace, mlog, slog):
             if not math.isfinite(y[i]):
                 status = 1
         if status == 0:
-            if not (math.hypot(sc.chi_m[2], sc.chi_m[3]) <= w.max_speed
-                    and math.hypot(sc.chi_s[2], sc.chi_s[3]) <= w.max_speed):
+            if not (math.hypot(sc.ee_m[2], sc.ee_m[3]) <= w.max_speed
+                    and math.hypot(sc.ee_s[2], sc.ee_s[3]) <= w.max_speed):
                 status = 2
         if status == 0:
             for i in range(5, 13):
@@ -228,6 +243,11 @@ def _arm_setup(section, mass_scale):
     return {"l1": section["l1"], "l2": section["l2"], "theta_true": theta_true,
             "theta_model": theta_model, "x0": np.array(section["start"], dtype=np.float64),
             "q0": q0}
+
+
+def _floats(a):
+    """A tuple of floats: the plant's constants, read without reference counting."""
+    return tuple(float(v) for v in a)
 
 
 @dataclass
@@ -274,9 +294,9 @@ def build_loop(scenario):
     notes = list(spec.check(setup)) if spec.check else []
     forward = make_channel(constant_schedule(n_steps, d1), master_half.rest_packet)
     backward = make_channel(constant_schedule(n_steps, d2), slave_half.rest_packet)
-    world = World(master["theta_true"], master["l1"], master["l2"], master["x0"],
-                  slave["theta_true"], slave["l1"], slave["l2"], slave["x0"], operator,
-                  environment, dt, sim["substeps"], sim["max_speed"], sim["max_force"])
+    world = World(_floats(master["theta_true"]), master["l1"], master["l2"], _floats(master["x0"]),
+                  _floats(slave["theta_true"]), slave["l1"], slave["l2"], _floats(slave["x0"]),
+                  operator, environment, dt, sim["substeps"], sim["max_speed"], sim["max_force"])
     y0 = np.concatenate([master["q0"], np.zeros(2), slave["q0"], np.zeros(2)])
     return Loop(scenario, setup, world, master_half, slave_half, forward, backward, y0, notes)
 

@@ -39,11 +39,11 @@ def test_step_ramp_smooth_reach_the_target():
 def test_pd_hand_and_the_form_3_with_a_non_passive_force():
     op = make_operator(5.0, 0.7, [0.2, 0.0], "step")
     out = np.zeros(2)
-    hand_force(op, 1.0, np.array([0.05, 0.01]), np.array([0.1, 0.0]), np.zeros(4), out)
+    hand_force(op, 1.0, np.array([0.05, 0.01]), np.array([0.1, 0.0]), out)
     np.testing.assert_allclose(out, [5 * 0.15 - 0.7 * 0.1, -5 * 0.01])
     # eq. (3): f_h = alpha_0 - K_h x_m - B_h xd_m
     op3 = make_operator(5.0, 0.7, [0.0, 0.0], "none", alpha0=[0.3, 0.0])
-    hand_force(op3, 1.0, np.array([0.05, 0.01]), np.array([0.1, 0.0]), np.zeros(4), out)
+    hand_force(op3, 1.0, np.array([0.05, 0.01]), np.array([0.1, 0.0]), out)
     np.testing.assert_allclose(out, [0.3 - 5 * 0.05 - 0.7 * 0.1, -5 * 0.01])
 
 

@@ -9,14 +9,15 @@ from teledelay.simulation import World, _make_scratch, integrate_plant
 
 
 def free_world(g, substeps=4, dt=1e-3, kh=0.0, bh=0.0):
-    theta = base_parameters(0.2, 0.2, 0.2, 0.2, g)
-    x0 = np.zeros(2)
+    theta = tuple(base_parameters(0.2, 0.2, 0.2, 0.2, g))
+    x0 = (0.0, 0.0)
     op = make_operator(kh, bh, [0.0, 0.0], "none")
     return World(theta, 0.2, 0.2, x0, theta, 0.2, 0.2, x0, op, make_environment("free"), dt,
                  substeps, 10.0, 1e4), theta
 
 
 def energy(theta, y):
+    theta = np.array(theta)
     return (mechanical_energy(theta, y[0:2], y[2:4]), mechanical_energy(theta, y[4:6], y[6:8]))
 
 

@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 
-from .._jit import kernel
+from .._jit import inline_kernel, kernel
 
 __all__ = [
     "TwoLinkArm",
@@ -42,6 +42,8 @@ __all__ = [
     "regressor",
     "inverse_dynamics",
     "forward_dynamics",
+    "accelerations",
+    "end_effector",
     "forward_kinematics",
     "jacobian",
     "jacobian_dot_qd",
@@ -130,22 +132,38 @@ def inverse_dynamics(theta, q, qd, qdd, out):
               + theta[4] * math.cos(q[1]))
 
 
+@inline_kernel
+def accelerations(theta, c1, s1, c2, s2, qd1, qd2, tau1, tau2):
+    """``qdd = M(q)^-1 (tau - C qd - g)`` from the sines and cosines of ``q``.
+
+    The scalar core of :func:`forward_dynamics`, used by the plant integration where
+    it runs sixteen times per control period: no arrays, so it compiles inline.
+    ``tau`` is the total generalised force, external forces (``J^T f``) included.
+    """
+    c12 = c1 * c2 + s1 * s2  # cos(q1 - q2)
+    s12 = s1 * c2 - c1 * s2  # sin(q1 - q2)
+    m12 = theta[1] * c12
+    r0 = tau1 - (theta[1] * s12 * qd2 * qd2 + theta[3] * c1)
+    r1 = tau2 - (-theta[1] * s12 * qd1 * qd1 + theta[4] * c2)
+    det = theta[0] * theta[2] - m12 * m12
+    return (theta[2] * r0 - m12 * r1) / det, (theta[0] * r1 - m12 * r0) / det
+
+
 @kernel
 def forward_dynamics(theta, q, qd, tau, out):
     """Joint accelerations ``qdd = M(q)^-1 (tau - C qd - g)`` into ``out`` (2,).
 
     ``tau`` is the total generalised force, external forces (``J^T f``) included.
     """
-    c12 = math.cos(q[0] - q[1])
-    s12 = math.sin(q[0] - q[1])
-    m11 = theta[0]
-    m12 = theta[1] * c12
-    m22 = theta[2]
-    r0 = tau[0] - (theta[1] * s12 * qd[1] * qd[1] + theta[3] * math.cos(q[0]))
-    r1 = tau[1] - (-theta[1] * s12 * qd[0] * qd[0] + theta[4] * math.cos(q[1]))
-    det = m11 * m22 - m12 * m12
-    out[0] = (m22 * r0 - m12 * r1) / det
-    out[1] = (m11 * r1 - m12 * r0) / det
+    out[0], out[1] = accelerations(theta, math.cos(q[0]), math.sin(q[0]), math.cos(q[1]),
+                                   math.sin(q[1]), qd[0], qd[1], tau[0], tau[1])
+
+
+@inline_kernel
+def end_effector(l1, l2, c1, s1, c2, s2, qd1, qd2):
+    """Hand position and velocity ``(x, y, xd, yd)`` in the base frame from the trig of ``q``."""
+    return (l1 * c1 + l2 * c2, l1 * s1 + l2 * s2,
+            -l1 * s1 * qd1 - l2 * s2 * qd2, l1 * c1 * qd1 + l2 * c2 * qd2)
 
 
 @kernel

@@ -14,9 +14,9 @@ unknown to the controllers (the proposed one estimates them, eqs. 34-37).
 
 from collections import namedtuple
 
-from .._jit import kernel
+from .._jit import inline_kernel, kernel
 
-__all__ = ["Environment", "MODELS", "make_environment", "contact_force"]
+__all__ = ["Environment", "MODELS", "make_environment", "contact_force", "contact_force_xy"]
 
 MODELS = ("wall", "free")
 _WALL, _FREE = range(len(MODELS))
@@ -31,14 +31,22 @@ def make_environment(model="wall", wall_x=0.14, ke=30.0, be=1.0):
     return Environment(MODELS.index(model), float(wall_x), float(ke), float(be))
 
 
+@inline_kernel
+def contact_force_xy(env, x, xd):
+    """Force of the environment on the slave end effector, ``(f_x, f_y)``.
+
+    ``x``, ``xd``: displacement and velocity of the slave end effector along x.
+    """
+    if env.model == _WALL:
+        penetration = x - env.wall_x
+        if penetration > 0.0:
+            f = env.ke * penetration + env.be * xd
+            if f > 0.0:
+                return f, 0.0
+    return 0.0, 0.0
+
+
 @kernel
 def contact_force(env, x_s, xd_s, out):
-    """Force of the environment on the slave end effector into ``out`` (2,)."""
-    out[0] = 0.0
-    out[1] = 0.0
-    if env.model == _WALL:
-        penetration = x_s[0] - env.wall_x
-        if penetration > 0.0:
-            f = env.ke * penetration + env.be * xd_s[0]
-            if f > 0.0:
-                out[0] = f
+    """:func:`contact_force_xy` for array arguments, into ``out`` (2,)."""
+    out[0], out[1] = contact_force_xy(env, x_s[0], xd_s[0])

@@ -33,9 +33,10 @@ from collections import namedtuple
 
 import numpy as np
 
-from .._jit import kernel
+from .._jit import inline_kernel, kernel
 
-__all__ = ["Operator", "REFERENCES", "make_operator", "hand_reference", "hand_force"]
+__all__ = ["Operator", "REFERENCES", "make_operator", "hand_reference", "hand_reference_xy",
+           "hand_force", "hand_force_xy"]
 
 REFERENCES = ("step", "ramp", "smooth", "sine", "waypoints", "none")
 _STEP, _RAMP, _SMOOTH, _SINE, _WAYPOINTS, _NONE = range(len(REFERENCES))
@@ -55,15 +56,20 @@ def make_operator(kh, bh, target, reference="step", alpha0=(0.0, 0.0), onset=0.0
         raise ValueError(f"reference must be one of {', '.join(REFERENCES)}")
     wp = np.zeros((1, 3)) if waypoints is None or len(waypoints) == 0 else np.asarray(
         waypoints, dtype=np.float64).reshape(-1, 3)
-    return Operator(float(kh), float(bh), np.asarray(alpha0, dtype=np.float64).reshape(2),
-                    REFERENCES.index(reference), np.asarray(target, dtype=np.float64).reshape(2),
+    # vectors as tuples of floats: no reference counting where the plant reads them
+    return Operator(float(kh), float(bh), _pair(alpha0), REFERENCES.index(reference), _pair(target),
                     float(onset), float(rise_time), float(frequency),
                     np.ascontiguousarray(wp))
 
 
-@kernel
-def hand_reference(op, t, x_out, xd_out):
-    """The operator's intended hand position ``x_h(t)`` and velocity ``xd_h(t)``."""
+def _pair(v):
+    a, b = (float(x) for x in np.asarray(v, dtype=np.float64).reshape(2))
+    return (a, b)
+
+
+@inline_kernel
+def hand_reference_xy(op, t):
+    """The operator's intended hand position and velocity, ``(x, y, xd, yd)`` at ``t``."""
     kind = op.reference
     tau = t - op.onset
     shape = 0.0
@@ -74,24 +80,15 @@ def hand_reference(op, t, x_out, xd_out):
         w = op.waypoints
         n = w.shape[0]
         if t <= w[0, 0]:
-            x_out[0] = w[0, 1]
-            x_out[1] = w[0, 2]
-            xd_out[0] = 0.0
-            xd_out[1] = 0.0
-            return
+            return w[0, 1], w[0, 2], 0.0, 0.0
         for i in range(n - 1):
             if t < w[i + 1, 0]:
                 span = w[i + 1, 0] - w[i, 0]
                 a = (t - w[i, 0]) / span
-                for j in range(2):
-                    x_out[j] = w[i, j + 1] + a * (w[i + 1, j + 1] - w[i, j + 1])
-                    xd_out[j] = (w[i + 1, j + 1] - w[i, j + 1]) / span
-                return
-        x_out[0] = w[n - 1, 1]
-        x_out[1] = w[n - 1, 2]
-        xd_out[0] = 0.0
-        xd_out[1] = 0.0
-        return
+                vx = (w[i + 1, 1] - w[i, 1]) / span
+                vy = (w[i + 1, 2] - w[i, 2]) / span
+                return w[i, 1] + a * span * vx, w[i, 2] + a * span * vy, vx, vy
+        return w[n - 1, 1], w[n - 1, 2], 0.0, 0.0
     elif tau < 0.0:
         shape = 0.0
     elif kind == _STEP:
@@ -113,21 +110,28 @@ def hand_reference(op, t, x_out, xd_out):
         w = 2.0 * math.pi * op.frequency
         shape = math.sin(w * tau)
         rate = w * math.cos(w * tau)
-    x_out[0] = op.target[0] * shape
-    x_out[1] = op.target[1] * shape
-    xd_out[0] = op.target[0] * rate
-    xd_out[1] = op.target[1] * rate
+    return (op.target[0] * shape, op.target[1] * shape, op.target[0] * rate,
+            op.target[1] * rate)
 
 
 @kernel
-def hand_force(op, t, x_m, xd_m, work, out):
-    """Hand force on the master, ``alpha_0 + K_h (x_h - x_m) + B_h (xd_h - xd_m)``.
+def hand_reference(op, t, x_out, xd_out):
+    """:func:`hand_reference_xy` into arrays."""
+    x_out[0], x_out[1], xd_out[0], xd_out[1] = hand_reference_xy(op, t)
 
-    ``work`` is a scratch array of length 4.
-    """
-    hand_reference(op, t, work[0:2], work[2:4])
-    for j in range(2):
-        out[j] = op.alpha0[j] + op.kh * (work[j] - x_m[j]) + op.bh * (work[2 + j] - xd_m[j])
+
+@inline_kernel
+def hand_force_xy(op, t, x, y, xd, yd):
+    """Hand force on the master, ``alpha_0 + K_h (x_h - x_m) + B_h (xd_h - xd_m)``."""
+    hx, hy, hxd, hyd = hand_reference_xy(op, t)
+    return (op.alpha0[0] + op.kh * (hx - x) + op.bh * (hxd - xd),
+            op.alpha0[1] + op.kh * (hy - y) + op.bh * (hyd - yd))
+
+
+@kernel
+def hand_force(op, t, x_m, xd_m, out):
+    """:func:`hand_force_xy` for array arguments, into ``out``."""
+    out[0], out[1] = hand_force_xy(op, t, x_m[0], x_m[1], xd_m[0], xd_m[1])
 
 
 def reference_extremes(op, duration, samples=2001):
