@@ -12,11 +12,14 @@ True
 
 __version__ = "0.1.0"
 
+from .batch import CaseError, simulate_many
+from .controllers.base import Command, ControllerHalf, Measurements
 from .keys import ScenarioError
 from .models.arm import TwoLinkArm
 from .result import Result
 from .scenario import load_scenario
-from .simulation import TRACE_COLUMNS, simulate
+from .simulation import TRACE_COLUMNS, controller_halves, simulate
 
-__all__ = ["simulate", "TwoLinkArm", "Result", "ScenarioError", "load_scenario", "TRACE_COLUMNS",
+__all__ = ["simulate", "simulate_many", "CaseError", "controller_halves", "ControllerHalf", "Measurements", "Command",
+           "TwoLinkArm", "Result", "ScenarioError", "load_scenario", "TRACE_COLUMNS",
            "__version__"]

@@ -9,7 +9,6 @@ import argparse
 import datetime
 import pathlib
 import sys
-import warnings
 
 __all__ = ["main"]
 
@@ -63,19 +62,22 @@ def _cmd_list(args):
 
 
 
+def _warn(results):
+    for result in results:
+        for note in result.warnings:
+            print(f"teledelay: warning: {note}", file=sys.stderr)
+
+
 def _cmd_run(args):
+    from .batch import simulate_many
     from .result import write_run
     from .scenario import load_scenario
-    from .simulation import simulate
 
     scenario = load_scenario(args.scenario, controller=args.controller, overrides=args.set)
     out = _check_out(args.out or pathlib.Path("runs") / (
         f"{scenario['_label']}-{scenario['controller']['name']}-{_timestamp()}"))
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        result = simulate(scenario)
-    for w in caught:
-        print(f"teledelay: warning: {w.message}", file=sys.stderr)
+    (result,) = simulate_many([{"scenario": scenario}])
+    _warn([result])
     write_run(result, out)
     _print_metrics(result.metrics)
     print(f"wrote {out}/ (trace.csv, metrics.json, scenario.toml, plot.png)")
@@ -89,11 +91,8 @@ def _cmd_reproduce(args):
     for _, name, _ in STUDY:  # validate every override before anything is written
         load_scenario(name, overrides=args.set)
     out = _check_out(args.out or pathlib.Path("runs") / f"reproduce-{_timestamp()}")
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        reproduce(out, overrides=args.set or None)
-    for w in caught:
-        print(f"teledelay: warning: {w.message}", file=sys.stderr)
+    results = reproduce(out, overrides=args.set or None)
+    _warn(results.values())
     print(f"wrote {out}/ (figure3.png, figure4.png, metrics.md, runs/)")
     return 0
 

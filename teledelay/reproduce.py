@@ -3,7 +3,7 @@
 import pathlib
 
 from .result import _atomic_write, write_run
-from .simulation import simulate
+from .batch import simulate_many
 
 __all__ = ["reproduce", "STUDY", "TABLE_METRICS", "metrics_table"]
 
@@ -66,19 +66,20 @@ def reproduce(out_dir, overrides=None, progress=print):
 
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    results = {}
+    keys = [(scenario, controller) for _, scenario, _ in STUDY
+            for controller in (PROPOSED, COMPARED)]
+    runs = simulate_many([{"scenario": s, "controller": c, "overrides": overrides}
+                          for s, c in keys])
+    results = dict(zip(keys, runs))
     columns = []
     for fig_name, scenario, title in STUDY:
-        pair = []
-        for controller in (PROPOSED, COMPARED):
-            res = simulate(scenario, controller=controller, overrides=overrides)
-            results[(scenario, controller)] = res
-            write_run(res, out / "runs" / f"{scenario}-{controller}")
+        pair = [results[(scenario, PROPOSED)], results[(scenario, COMPARED)]]
+        for res in pair:
+            write_run(res, out / "runs" / f"{scenario}-{res.controller}")
             m = res.metrics
-            progress(f"{scenario} {controller}: stable={m['stable']} settled={m['settled']} "
+            progress(f"{scenario} {res.controller}: stable={m['stable']} settled={m['settled']} "
                      f"({m['wall_time']:.2f} s wall)")
-            columns.append((f"{scenario} {controller}", m))
-            pair.append(res)
+            columns.append((f"{scenario} {res.controller}", m))
         sc = pair[0].scenario
         plot_comparison(pair[0], pair[1], out / f"{fig_name}.png",
                         f"{title}, T = {sc['simulation']['dt'] * 1e3:g} ms, masses known to "

@@ -416,3 +416,26 @@ def simulate(scenario, controller=None, overrides=None):
     for note in metrics["warnings"]:
         warnings.warn(note, RuntimeWarning, stacklevel=2)
     return Result(resolved, trace, metrics)
+
+
+def controller_halves(scenario, controller=None, overrides=None):
+    """The two halves of a scenario's controller, ready to be stepped from Python.
+
+    Returns ``(master, slave)``, each a :class:`~teledelay.controllers.ControllerHalf`
+    whose :meth:`~teledelay.controllers.ControllerHalf.step` runs one sample of the very
+    kernel the simulator runs. The arguments are those of :func:`simulate`.
+
+    Examples
+    --------
+    >>> import numpy as np, teledelay
+    >>> master, slave = teledelay.controller_halves("paper-fig3")
+    >>> q0 = teledelay.TwoLinkArm().inverse_kinematics([-0.1, 0.25])
+    >>> cmd = master.step(teledelay.Measurements(q=q0, qd=np.zeros(2), qdd=np.zeros(2),
+    ...                   force=np.zeros(2), received=slave.rest_packet, received_step=-1))
+    >>> cmd.tau.shape, cmd.packet.shape
+    ((2,), (4,))
+    """
+    from .scenario import load_scenario
+
+    loop = build_loop(load_scenario(scenario, controller=controller, overrides=overrides))
+    return loop.master, loop.slave

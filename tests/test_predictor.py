@@ -41,3 +41,31 @@ def test_rollout_applies_oldest_first():
     out = np.zeros(4)
     rollout(np.array([A1, A2]), np.array([b1, b2]), np.array([1.0, 0, 0, 0]), out)
     assert out[0] == 3.0 * (2.0 * 1.0 + 1.0)
+
+
+def test_five_seconds_each_way_at_1_khz():
+    """d = 10000 maps of the real slave model (43), with a drifting estimate and input."""
+    from teledelay.controllers.fictitious import make_design, slave_model_matrix
+
+    rng = np.random.default_rng(5)
+    design = make_design(0.1, 5.0, 0.001, 20.0, 2.0)
+    d = 10000
+    w = make_window(d)
+    A0 = np.ascontiguousarray(slave_model_matrix(design, np.zeros((2, 4))))
+    window_fill(w, A0, np.zeros(4))
+    As = [A0] * d
+    bs = [np.zeros(4)] * d
+    out, ref = np.zeros(4), np.zeros(4)
+    checks = {0, 1, 777, d - 1, d, d + 1, 2 * d + 13}
+    for step in range(2 * d + 14):
+        if step in checks:
+            x = rng.normal(size=4)
+            window_apply(w, x, out)
+            rollout(np.array(As[-d:]), np.array(bs[-d:]), x, ref)
+            assert np.max(np.abs(out - ref)) <= 1e-9 * max(np.max(np.abs(ref)), 1e-3), step
+        theta_e = np.array([[30.0, 0, 1.0, 0], [0, 0, 0, 0]]) * rng.uniform(0, 1)
+        A = np.ascontiguousarray(slave_model_matrix(design, theta_e))
+        b = design.Gamma_Rinv @ design.Theta_s @ rng.normal(0, 0.1, 4)
+        window_slide(w, A, b)
+        As.append(A)
+        bs.append(b)

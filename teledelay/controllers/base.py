@@ -20,13 +20,14 @@ simulation loop (resolved at compile time) and from Python alike.
 """
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from numba.core import types
 from numba.extending import overload
 
-__all__ = ["ControllerHalf", "ControllerSpec", "LoopSetup", "register_half", "half_step",
-           "MEAS_WIDTH"]
+__all__ = ["ControllerHalf", "Measurements", "Command", "ControllerSpec", "LoopSetup",
+           "register_half", "half_step", "MEAS_WIDTH"]
 
 MEAS_WIDTH = 8
 
@@ -86,19 +87,67 @@ class ControllerHalf:
         self.signals = tuple(signals)
         self.rest_packet = (np.zeros(self.tx_width) if rest_packet is None
                             else np.asarray(rest_packet, dtype=np.float64))
+        self.k = 0
+        self._kernel = _KERNELS[type(state)]
+        self._meas = np.zeros(MEAS_WIDTH)
         self._tau = np.zeros(2)
         self._force = np.zeros(2)
         self._tx = np.zeros(self.tx_width)
         self._log = np.zeros(max(len(self.signals), 1))
 
-    def step(self, k, meas, rx, rx_step):
-        """One sample; returns ``(tau, force, tx, log)`` as fresh arrays."""
-        meas = np.ascontiguousarray(meas, dtype=np.float64)
-        rx = np.ascontiguousarray(rx, dtype=np.float64)
-        _KERNELS[type(self.state)](self.params, self.state, int(k), meas, rx, int(rx_step),
-                                   self._tau, self._force, self._tx, self._log)
-        return (self._tau.copy(), self._force.copy(), self._tx.copy(),
-                self._log[:len(self.signals)].copy())
+    def step(self, measurements):
+        """Run one sample and return the :class:`Command`.
+
+        ``measurements`` is a :class:`Measurements` (or any object with its fields):
+        ``q``, ``qd``, ``qdd`` (accelerometer read right after the previous torque
+        update), ``force`` (the force sensor), ``received`` (the packet held from the
+        other side) and ``received_step`` (the sample index it was sent at). The sample
+        index of this call is :attr:`k`, counted from 0 by the half itself.
+
+        The arrays of the command are the half's own buffers, overwritten by the next
+        call: copy them to keep them.
+        """
+        m = measurements
+        meas = self._meas
+        meas[0:2] = m.q
+        meas[2:4] = m.qd
+        meas[4:6] = m.qdd
+        meas[6:8] = m.force
+        self.step_raw(self.k, meas, np.asarray(m.received, dtype=np.float64),
+                      int(m.received_step))
+        self.k += 1
+        return Command(self._tau, self._force, self._tx, self._log[:len(self.signals)])
+
+    def step_raw(self, k, meas, rx, rx_step):
+        """The kernel itself: ``meas = [q, qd, qdd, force]`` (8,), writes the buffers."""
+        self._kernel(self.params, self.state, k, meas, rx, rx_step, self._tau, self._force,
+                     self._tx, self._log)
+
+
+class Measurements(NamedTuple):
+    """What a controller half reads each sample (see :meth:`ControllerHalf.step`)."""
+
+    q: object
+    qd: object
+    qdd: object
+    force: object
+    received: object
+    received_step: int
+
+
+class Command(NamedTuple):
+    """What a controller half gives each sample.
+
+    tau : joint torques to hold over the next period
+    force : the end-effector control force the trace records (f_m or f_s)
+    packet : what to send to the other side
+    signals : the half's internal signals, named by ``ControllerHalf.signals``
+    """
+
+    tau: np.ndarray
+    force: np.ndarray
+    packet: np.ndarray
+    signals: np.ndarray
 
 
 @dataclass

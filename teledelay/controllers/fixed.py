@@ -17,7 +17,7 @@ from collections import namedtuple
 import numpy as np
 
 from .._jit import kernel
-from ..models.environment import contact_force
+from ..models.environment import contact_force, contact_force_xy
 from .adaptive import (SHARED_KEYS, build_slave_half, design_for, filter_coefficient,
                        master_command)
 from .base import ControllerHalf, ControllerSpec, register_half
@@ -41,31 +41,37 @@ def _predict_known(p, s, k, chi_s_received):
     """Roll the slave model (22) with the known contact law over ``d`` samples, (23)-(24).
 
     ``s.history[i % d]`` holds ``chi_m,i``; the step from slave sample ``i + d1`` uses
-    ``chi_m,i`` for ``i = k-d ... k-1``.
+    ``chi_m,i`` for ``i = k-d ... k-1``. The design is decoupled between the axes (scalar
+    impedance and gains, checked when the half is built), so each step is the two-state
+    recurrence of each axis, (16) with (17)::
+
+        f = K_s (x_m - x) + B_s (xd_m - xd) - f_e(x, xd)
+        x  <- x + Phi_12 xd + (Gamma R^-1)_1 f
+        xd <- Phi_22 xd + (Gamma R^-1)_2 f
     """
     dsn = p.design
     hist = s.history
     d = hist.shape[0]
     x = s.chi_pred
-    for j in range(4):
-        x[j] = chi_s_received[j]
-    for i in range(k - d, k):
-        chi_m = hist[i % d]
-        for c in range(2):
-            acc = 0.0
-            for j in range(4):
-                acc += dsn.Theta_s[c, j] * (chi_m[j] - x[j])
-            s.f_s[c] = acc                                         # (17)
-        contact_force(p.environment, x[0:2], x[2:4], s.f_e)        # known f_e(chi_s)
-        for r in range(4):
-            acc = 0.0
-            for j in range(4):
-                acc += dsn.Phi[r, j] * x[j]
-            for c in range(2):
-                acc += dsn.Gamma_Rinv[r, c] * (s.f_s[c] - s.f_e[c])
-            s.nxt[r] = acc                                         # (16)
-        for j in range(4):
-            x[j] = s.nxt[j]
+    px12, px22 = dsn.Phi[0, 2], dsn.Phi[2, 2]
+    py12, py22 = dsn.Phi[1, 3], dsn.Phi[3, 3]
+    gx1, gx2 = dsn.Gamma_Rinv[0, 0], dsn.Gamma_Rinv[2, 0]
+    gy1, gy2 = dsn.Gamma_Rinv[1, 1], dsn.Gamma_Rinv[3, 1]
+    kx, bx = dsn.Theta_s[0, 0], dsn.Theta_s[0, 2]
+    ky, by = dsn.Theta_s[1, 1], dsn.Theta_s[1, 3]
+    posx, posy, velx, vely = chi_s_received[0], chi_s_received[1], chi_s_received[2], \
+        chi_s_received[3]
+    for i in range(k - d, k):  # the two axes side by side: independent chains
+        row = i % d
+        fe, _ = contact_force_xy(p.environment, posx, velx)                    # wall along x
+        fx = kx * (hist[row, 0] - posx) + bx * (hist[row, 2] - velx) - fe       # (17), (16)
+        fy = ky * (hist[row, 1] - posy) + by * (hist[row, 3] - vely)
+        posx, velx = posx + px12 * velx + gx1 * fx, px22 * velx + gx2 * fx
+        posy, vely = posy + py12 * vely + gy1 * fy, py22 * vely + gy2 * fy
+    x[0] = posx
+    x[1] = posy
+    x[2] = velx
+    x[3] = vely
 
 
 @kernel
@@ -86,6 +92,15 @@ def known_model_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
 register_half(KnownModelMasterState, known_model_master_step)
 
 
+def _check_axis_decoupled(design):
+    mask = np.kron(np.ones((2, 2)), np.eye(2)) > 0
+    for name in ("Phi", "Gamma_Rinv", "Theta_s"):
+        m = getattr(design, name)
+        rows = mask if m.shape == (4, 4) else (mask[:, :2] if m.shape == (4, 2) else mask[:2])
+        if np.any(m[~rows] != 0.0):
+            raise ValueError(f"the fixed master's predictor needs an axis-decoupled {name}")
+
+
 def build(setup):
     g = setup.gains
     design = design_for(setup)
@@ -93,6 +108,7 @@ def build(setup):
     lp, ls = make_local(arm["l1"], arm["l2"], arm["x0"], +1.0, arm["theta_model"], 1.0,
                         adapt=False, dt=setup.dt)
     d = setup.forward_delay_steps + setup.backward_delay_steps
+    _check_axis_decoupled(design)
     params = KnownModelMasterParams(lp, design, setup.environment,
                                     filter_coefficient(g["force_filter"], setup.dt))
     state = KnownModelMasterState(ls, np.zeros(4), np.zeros((d, 4)), np.zeros(4), np.zeros(2),

@@ -1,0 +1,151 @@
+"""Speed of teledelay on this machine: run on demand, prints figures.
+
+    python benchmarks/bench.py            # everything (about two minutes)
+    python benchmarks/bench.py --quick    # fewer repeats
+
+Reports
+1. paper-fig4 (20 s at 1 kHz, 0.8 s each way, adaptive, 4 substeps): wall time and
+   real-time factor, after warm-up;
+2. cost per control sample of the adaptive loop at delays of 10 ms, 0.4 s, 2 s and 5 s
+   each way;
+3. one ``step`` of each controller half called from Python: median and 99th percentile;
+4. compile: a fresh process with an empty compile cache, then with a warm one; and a
+   whole ``teledelay run paper-fig3`` in a fresh process with a warm cache.
+"""
+
+import argparse
+import os
+import pathlib
+import platform
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+
+import numpy as np
+
+import teledelay
+
+
+def best_of(fn, repeats):
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times), statistics.median(times)
+
+
+def loop_wall(scenario, controller, overrides, repeats):
+    """Wall time of the compiled loop alone (what metrics['wall_time'] measures)."""
+    walls = []
+    for _ in range(repeats):
+        res = teledelay.simulate(scenario, controller=controller, overrides=overrides)
+        walls.append(res.metrics["wall_time"])
+    return min(walls), statistics.median(walls), res
+
+
+def section(title):
+    print(f"\n## {title}\n")
+
+
+def run_fig4(repeats):
+    section("paper-fig4: 20 s at dt = 1 ms, 0.8 s each way, adaptive, 4 substeps")
+    teledelay.simulate("paper-fig4")  # warm up
+    best, median, res = loop_wall("paper-fig4", "adaptive", None, repeats)
+    total_best, total_median = best_of(lambda: teledelay.simulate("paper-fig4"), repeats)
+    print("| measure | best | median |\n|---|---|---|")
+    print(f"| loop wall time | {best * 1e3:.1f} ms | {median * 1e3:.1f} ms |")
+    print(f"| real-time factor (loop) | {20.0 / best:.0f}x | {20.0 / median:.0f}x |")
+    print(f"| simulate() including setup and metrics | {total_best * 1e3:.1f} ms | "
+          f"{total_median * 1e3:.1f} ms |")
+    for c in ("pd-damping", "fixed"):
+        b, m, _ = loop_wall("paper-fig4", c, None, repeats)
+        print(f"| loop wall time, {c} | {b * 1e3:.1f} ms | {m * 1e3:.1f} ms |")
+
+
+def run_delays(repeats):
+    section("cost per control sample against the delay (adaptive, paper-fig4 otherwise)")
+    print("| delay each way | window d = d1 + d2 | per sample (best) | per sample (median) |")
+    print("|---|---|---|---|")
+    base = None
+    for delay in (0.01, 0.4, 2.0, 5.0):
+        over = {"delay.forward": delay, "delay.backward": delay}
+        teledelay.simulate("paper-fig4", overrides={**over, "simulation.duration": 0.1})
+        best, median, res = loop_wall("paper-fig4", "adaptive", over, repeats)
+        n = res.metrics["samples"]
+        d = res.metrics["forward_delay_steps"] + res.metrics["backward_delay_steps"]
+        per = best / n * 1e6
+        base = base or per
+        print(f"| {delay:g} s | {d} | {per:.2f} us ({per / base:.2f}x) | {median / n * 1e6:.2f} us |")
+
+
+def run_steps(n_calls):
+    section("one step of a controller half, called from Python (paper-fig4)")
+    print("| controller | half | median | 99th percentile |\n|---|---|---|---|")
+    q0 = teledelay.TwoLinkArm().inverse_kinematics([-0.1, 0.25])
+    z = np.zeros(2)
+    for controller in ("adaptive", "fixed", "pd-damping"):
+        master, slave = teledelay.controller_halves("paper-fig4", controller=controller)
+        for half, other in ((master, slave), (slave, master)):
+            meas = teledelay.Measurements(q0, z, z, z, other.rest_packet, -1)
+            for _ in range(500):
+                half.step(meas)
+            ns = np.empty(n_calls)
+            clock = time.perf_counter_ns
+            for i in range(n_calls):
+                t0 = clock()
+                half.step(meas)
+                ns[i] = clock() - t0
+            print(f"| {controller} | {half.side} | {np.median(ns) / 1e3:.1f} us | "
+                  f"{np.percentile(ns, 99) / 1e3:.1f} us |")
+
+
+def fresh_process(code, env):
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", code], check=True, env=env, capture_output=True)
+    return time.perf_counter() - t0
+
+
+def run_compile():
+    section("compilation and a fresh process")
+    tmp = pathlib.Path(tempfile.mkdtemp(prefix="teledelay-bench-"))
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp / "cache"))
+    code = ("import teledelay\n"
+            "for c in ('adaptive', 'pd-damping', 'fixed'):\n"
+            "    teledelay.simulate('paper-fig3', controller=c, "
+            "overrides={'simulation.duration': 0.01})\n")
+    cold = fresh_process(code, env)
+    warm = fresh_process(code, env)
+    teledelay_cmd = shutil.which("teledelay") or "teledelay"
+    t0 = time.perf_counter()
+    subprocess.run([teledelay_cmd, "run", "paper-fig3", "--out", str(tmp / "run")], check=True,
+                   env=env, capture_output=True)
+    cli = time.perf_counter() - t0
+    print("| measure | wall |\n|---|---|")
+    print(f"| fresh process, empty cache: import + compile the three controllers | {cold:.1f} s |")
+    print(f"| fresh process, warm cache: the same | {warm:.2f} s |")
+    print(f"| `teledelay run paper-fig3` (20 s at 1 kHz, four files written), warm cache | "
+          f"{cli:.2f} s |")
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    args = parser.parse_args()
+    warnings.simplefilter("ignore")
+    repeats = 3 if args.quick else 7
+    print(f"# teledelay {teledelay.__version__} on {platform.machine()}, {os.cpu_count()} cores, "
+          f"Python {platform.python_version()}, numpy {np.__version__}")
+    run_fig4(repeats)
+    run_delays(repeats)
+    run_steps(5000 if args.quick else 20000)
+    run_compile()
+
+
+if __name__ == "__main__":
+    main()
