@@ -97,6 +97,38 @@ def _cmd_reproduce(args):
     return 0
 
 
+def _cmd_compare(args):
+    from .compare import compare
+    from .controllers import CONTROLLERS
+    from .keys import ScenarioError
+    from .scenario import load_scenario
+
+    names = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    if not names:
+        raise ScenarioError("--controllers: give at least one controller")
+    for name in names:
+        if name not in CONTROLLERS:
+            raise ScenarioError(f"--controllers: unknown controller \"{name}\" "
+                                f"(known: {', '.join(CONTROLLERS)})")
+    if len(set(names)) != len(names):
+        raise ScenarioError("--controllers: a controller is named twice")
+    scenario = None
+    for name in names:  # validate every run before anything is written
+        scenario = load_scenario(args.scenario, controller=name, overrides=args.set)
+    out = _check_out(args.out or pathlib.Path("runs") / (
+        f"compare-{scenario['_label']}-{_timestamp()}"))
+    results = compare(args.scenario, names, out, overrides=args.set or None,
+                      workers=args.workers)
+    _warn(results)
+    for r in results:
+        m = r.metrics
+        print(f"{r.controller:<15} stable={m['stable']!s:<5} settled={m['settled']!s:<5} "
+              f"settling={m['settling_time'] if m['settling_time'] is None else round(m['settling_time'], 2)}")
+    print(f"wrote {out}/ (compare.png, metrics.md, metrics.csv, "
+          f"{', '.join(n + '/' for n in names)})")
+    return 0
+
+
 def build_parser():
     parser = _Parser(prog="teledelay",
                      description="Force-reflecting teleoperation under delay and model "
@@ -116,6 +148,15 @@ def build_parser():
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a key in every run of the study; repeatable")
     p.set_defaults(func=_cmd_reproduce)
+    p = sub.add_parser("compare", help="several controllers on one scenario, side by side")
+    p.add_argument("scenario", help="built-in scenario name or TOML file")
+    p.add_argument("--controllers", required=True, metavar="A,B,...",
+                   help="comma-separated controller names")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a key in every run; repeatable")
+    p.add_argument("--out", help="output folder (default runs/compare-<scenario>-<time>)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    p.set_defaults(func=_cmd_compare)
     return parser
 
 

@@ -36,6 +36,9 @@ class Key:
         Admissible strings for ``kind="str"``.
     length : int, optional
         Length of a vector, or of each row of a table.
+    default_doc : str, optional
+        What a ``None`` default stands for (it is filled in when the scenario is
+        resolved, e.g. from another key).
     """
 
     name: str
@@ -48,6 +51,7 @@ class Key:
     high_open: bool = False
     choices: tuple = field(default_factory=tuple)
     length: int | None = None
+    default_doc: str = ""
 
     def describe_range(self):
         if self.choices:

@@ -14,6 +14,15 @@ means it to match, and every controller is measured the same way:
 ``rms_slave_force_error``
     ``f_s,k`` against ``R f_h,k-d1-1``: the objective ``f_s,k+1 = R f_h,k-d1``.
 
+Energy (``channel_energy_*``, ``teleoperator_energy_*``): see :func:`energy_flows`;
+``*_min`` is the lowest the cumulative energy went (0 for a passive run). Felt
+impedance: :func:`felt_impedance`, compared with the wall's ``k_e``, ``b_e`` through
+``transparency_error = |Z_felt - Z_e| / |Z_e|`` with ``Z = k + j 2 pi f b`` at
+``f = 1`` Hz, in the band where a hand feels a wall. It is reported only when the
+hand reference moves during the contact (by more than twice
+``metrics.position_tolerance``), as in the built-in ``wall-probe``; with the paper's step
+it is ``null``.
+
 RMS figures leave out every pair whose earlier sample falls in ``[0, transient)``
 (``metrics.transient``, 50 ms by default):
 the proposed master force has a one-sample spike of about ``(1 - R/Theta_gamma) Δf_h``
@@ -27,9 +36,73 @@ import math
 
 import numpy as np
 
-__all__ = ["compute_metrics", "FORCE_FLOOR"]
+__all__ = ["compute_metrics", "energy_flows", "felt_impedance", "FORCE_FLOOR",
+           "TRANSPARENCY_FREQUENCY"]
 
 FORCE_FLOOR = 0.01  # N: smallest force band used for settling
+TRANSPARENCY_FREQUENCY = 1.0  # Hz: where felt and true impedance are compared
+
+
+def energy_flows(trace, dt):
+    """Cumulative energy that has entered each two-port, J, sample by sample.
+
+    ``channel``: the controllers and channel between the master port (``f_m``, ``xd_m``:
+    power ``f_m . xd_m`` in) and the slave port (``f_s``, ``xd_s``: power ``-f_s . xd_s``
+    in). ``teleoperator``: everything between the hand (``f_h . xd_m`` in) and the
+    environment (``-f_e . xd_s`` in). Powers are sampled at the start of each period.
+    A two-port is passive while its cumulative energy stays >= 0.
+    """
+    vm = (trace["vxm"], trace["vym"])
+    vs = (trace["vxs"], trace["vys"])
+    p_master = trace["fmx"] * vm[0] + trace["fmy"] * vm[1]
+    p_slave = -(trace["fsx"] * vs[0] + trace["fsy"] * vs[1])
+    p_hand = trace["fhx"] * vm[0] + trace["fhy"] * vm[1]
+    p_env = -(trace["fex"] * vs[0] + trace["fey"] * vs[1])
+    return {"channel_master": np.cumsum(p_master) * dt, "channel_slave": np.cumsum(p_slave) * dt,
+            "teleoperator_hand": np.cumsum(p_hand) * dt,
+            "teleoperator_environment": np.cumsum(p_env) * dt}
+
+
+def felt_impedance(trace, samples):
+    """Stiffness and damping the operator feels in contact: ``f_h = k (x_m - c) + b xd_m``.
+
+    Least squares over ``samples`` (indices in contact). Returns ``(k, b, r2)``, or
+    ``None`` when the samples do not excite the fit. The fit identifies the device only
+    if the operator's reference moves during the contact: with the PD hand holding a
+    fixed reference, ``f_h = K_h (x_h - x_m) - B_h xd_m`` holds on every sample and a
+    fit would only find the hand again (the caller checks this).
+    """
+    if samples.size < 10:
+        return None
+    x = trace["xm"][samples]
+    v = trace["vxm"][samples]
+    f = trace["fhx"][samples]
+    A = np.column_stack([x, v, np.ones_like(x)])
+    scale = np.linalg.norm(A, axis=0)
+    if np.any(scale == 0):
+        return None
+    An = A / scale
+    if np.linalg.cond(An) > 1e6:
+        return None
+    coef, *_ = np.linalg.lstsq(An, f, rcond=None)
+    coef = coef / scale
+    resid = f - A @ coef
+    ss = np.sum((f - np.mean(f)) ** 2)
+    r2 = 1.0 - np.sum(resid ** 2) / ss if ss > 0 else None
+    return float(coef[0]), float(coef[1]), (float(r2) if r2 is not None else None)
+
+
+def _reference_moves(scenario, times, by):
+    """Whether the hand reference spans more than ``by`` (m, along x) over ``times``."""
+    from .models.operator import hand_reference_xy, make_operator
+
+    if times.size == 0:
+        return False
+    op = scenario["operator"]
+    model = make_operator(op["kh"], op["bh"], op["target"], op["reference"], op["alpha0"],
+                          op["onset"], op["rise_time"], op["frequency"], op["waypoints"])
+    xs = np.array([hand_reference_xy(model, float(tk))[0] for tk in times[:: max(1, times.size // 2000)]])
+    return bool(np.ptp(xs) > by)
 
 
 def _norm(a, b):
@@ -152,6 +225,38 @@ def compute_metrics(trace, scenario, forward_delay_steps, backward_delay_steps, 
                                             if abs(fe_ss) > 1e-9 else None)
     out["steady_slave_force_mismatch"] = (abs(fs_ss - R * fh_ss) / abs(R * fh_ss)
                                           if abs(fh_ss) > 1e-9 else None)
+
+    # energy: two-port observers over the whole run
+    if "vxm" in trace:
+        flows = energy_flows(trace, dt)
+        channel = flows["channel_master"] + flows["channel_slave"]
+        tele = flows["teleoperator_hand"] + flows["teleoperator_environment"]
+        out["channel_energy_master"] = float(flows["channel_master"][-1])
+        out["channel_energy_slave"] = float(flows["channel_slave"][-1])
+        out["channel_energy_total"] = float(channel[-1])
+        out["channel_energy_min"] = float(min(np.min(channel), 0.0)) + 0.0  # no -0.0
+        out["teleoperator_energy_total"] = float(tele[-1])
+        out["teleoperator_energy_min"] = float(min(np.min(tele), 0.0)) + 0.0
+        # the impedance the operator feels in contact, next to the wall's
+        fit = None
+        if first_contact is not None and env["model"] == "wall":
+            in_contact = np.nonzero((trace["fex"] > 0.0) & (np.arange(n) >= skip))[0]
+            if _reference_moves(scenario, t[in_contact], 2.0 * mcfg["position_tolerance"]):
+                fit = felt_impedance(trace, in_contact)
+        if fit is not None:
+            k_f, b_f, r2 = fit
+            w = 2.0 * math.pi * TRANSPARENCY_FREQUENCY
+            z_true = complex(env["ke"], w * env["be"])
+            out["felt_stiffness"] = k_f
+            out["felt_damping"] = b_f
+            out["felt_fit_r2"] = r2
+            out["transparency_error"] = abs(complex(k_f, w * b_f) - z_true) / abs(z_true)
+        else:
+            out["felt_stiffness"] = out["felt_damping"] = out["felt_fit_r2"] = None
+            out["transparency_error"] = None
+        if env["model"] == "wall":
+            out["environment_stiffness"] = env["ke"]
+            out["environment_damping"] = env["be"]
 
     # settling: positions within position_tolerance, forces within force_tolerance
     ptol = mcfg["position_tolerance"]

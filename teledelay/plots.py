@@ -12,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["plot_run", "plot_comparison"]
+__all__ = ["plot_run", "plot_comparison", "plot_columns"]
 
 COLORS = {"master": "#1f77b4", "slave": "#d62728", "hand": "#2ca02c", "env": "#9467bd"}
 
@@ -117,4 +117,19 @@ def plot_comparison(proposed, compared, path, title):
     fig.suptitle(title, fontsize=11)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_columns(results, path, title, dpi=110):
+    """The same three panels for each run, side by side (``teledelay compare``)."""
+    n = len(results)
+    fig, axes = plt.subplots(3, n, figsize=(3.6 * n + 1.0, 8.5), sharex=True, squeeze=False)
+    for j, res in enumerate(results):
+        _panel_column(axes[:, j], res, res.controller)
+        if j:
+            for ax in axes[:, j]:
+                ax.set_ylabel("")
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)

@@ -45,12 +45,12 @@ def _fmt(v):
     return str(v)
 
 
-def metrics_table(columns):
+def metrics_table(columns, metrics=TABLE_METRICS):
     """Markdown table: one row per metric, one column per ``(title, metrics)``."""
     head = "| metric | unit | " + " | ".join(title for title, _ in columns) + " |"
     rule = "|---|---|" + "---|" * len(columns)
     rows = [head, rule]
-    for key, label, unit in TABLE_METRICS:
+    for key, label, unit in metrics:
         rows.append(f"| {label} | {unit} | " + " | ".join(_fmt(m.get(key)) for _, m in columns)
                     + " |")
     return "\n".join(rows) + "\n"

@@ -22,6 +22,7 @@ import tomllib
 from .controllers import CONTROLLERS
 from .keys import Key, ScenarioError
 from .models.arm import inverse_kinematics
+from .channel.models import CHANNEL_MODELS, VARYING_SHAPES
 from .models.environment import MODELS as ENVIRONMENT_MODELS
 from .models.operator import REFERENCES, make_operator, reference_extremes
 
@@ -60,8 +61,23 @@ SECTIONS = {
             "a run whose forces exceed this is stopped as unstable, N", **_POSITIVE),
     ),
     "delay": (
-        Key("forward", "float", 0.4, "master -> slave delay, s", **_NON_NEGATIVE),
-        Key("backward", "float", 0.4, "slave -> master delay, s", **_NON_NEGATIVE),
+        Key("forward", "float", 0.4, "mean master -> slave delay, s", **_NON_NEGATIVE),
+        Key("backward", "float", 0.4, "mean slave -> master delay, s", **_NON_NEGATIVE),
+        Key("model", "str", "constant",
+            "channel: constant delay, smoothly varying delay, or per-packet jitter",
+            choices=CHANNEL_MODELS),
+        Key("min", "float", 0.0, "varying: smallest one-way delay, s", **_NON_NEGATIVE),
+        Key("max", "float", 1.0, "varying: largest one-way delay, s", **_NON_NEGATIVE),
+        Key("period", "float", 2.0, "varying: period of the sine, time to cross the band "
+            "for the walk, s", **_POSITIVE),
+        Key("shape", "str", "sine", "varying: sinusoidal or bounded random walk",
+            choices=VARYING_SHAPES),
+        Key("jitter", "float", 0.02, "jitter: standard deviation of each packet's delay, s",
+            **_NON_NEGATIVE),
+        Key("loss", "float", 0.0, "fraction of packets lost (Gilbert-Elliott), any model",
+            low=0.0, high=1.0, high_open=True),
+        Key("burst", "float", 1.0, "mean number of packets lost in a row", low=1.0),
+        Key("seed", "int", 0, "seed of the channel's randomness", low=0),
     ),
     "operator": (
         Key("kh", "float", 5.0, "hand stiffness K_h, N/m", **_NON_NEGATIVE),
@@ -276,6 +292,17 @@ def _resolve_controller(given, controller):
     return {"name": name, **gains}
 
 
+def _fill_from_other_keys(sc):
+    """Gains whose default is another key's value (``assumed_forward`` is the channel's
+    ``delay.forward``, a model wall is the scenario's wall): fill them in."""
+    ctrl = sc["controller"]
+    spec = CONTROLLERS[ctrl["name"]]
+    for key in spec.keys:
+        if key.default is None and ctrl.get(key.name) is None:
+            section, name = key.default_doc.split(".")
+            ctrl[key.name] = sc[section][name]
+
+
 def _check_reach(sc, arm_name, points):
     arm = sc[arm_name]
     l1, l2 = arm["l1"], arm["l2"]
@@ -309,6 +336,16 @@ def _cross_checks(sc):
         raise ScenarioError(
             f"simulation.duration: {simulation['duration']:g} s at dt {simulation['dt']:g} s is "
             f"{n} samples, more than the {MAX_SAMPLES} one run may record")
+    delay = sc["delay"]
+    if delay["model"] == "varying":
+        if delay["min"] > delay["max"]:
+            raise ScenarioError(f"delay.min: must be <= delay.max ({delay['max']:g}), "
+                                f"got {delay['min']:g}")
+        for name in ("forward", "backward"):
+            if not delay["min"] <= delay[name] <= delay["max"]:
+                raise ScenarioError(
+                    f"delay.{name}: the mean delay {delay[name]:g} s must lie within "
+                    f"[delay.min, delay.max] = [{delay['min']:g}, {delay['max']:g}] s")
     op = sc["operator"]
     if op["reference"] == "waypoints":
         wp = op["waypoints"]
@@ -372,6 +409,7 @@ def load_scenario(source, controller=None, overrides=None):
     for name, keys in SECTIONS.items():
         resolved[name] = _check_section(name, keys, raw.get(name, {}))
     resolved["controller"] = _resolve_controller(raw.get("controller"), controller)
+    _fill_from_other_keys(resolved)
     _cross_checks(resolved)
     resolved["_label"] = label
     return resolved
@@ -411,6 +449,8 @@ def to_toml(scenario):
 
 def _show_default(key):
     v = key.default
+    if v is None:
+        return key.default_doc
     if key.kind == "table" and not v:
         return "[]"
     return _toml_value(v)

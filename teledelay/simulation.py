@@ -32,7 +32,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ._jit import inline_kernel, kernel
-from .channel import channel_receive, channel_send, constant_schedule, delay_samples, make_channel
+from .channel import channel_receive, channel_send, delay_samples, make_channel
+from .channel.models import make_schedules
 from .controllers import CONTROLLERS, LoopSetup, half_step
 from .controllers.base import MEAS_WIDTH
 from .models.arm import accelerations, base_parameters, end_effector, inverse_kinematics
@@ -43,6 +44,8 @@ __all__ = ["TRACE_COLUMNS", "Loop", "Simulator", "build_loop", "run_loop", "simu
 
 TRACE_COLUMNS = ("t", "xm", "ym", "xs", "ys", "fhx", "fhy", "fmx", "fmy", "fsx", "fsy", "fex",
                  "fey")
+# recorded after them: the end-effector velocities (m/s), which the energy metrics need
+RECORDED_COLUMNS = TRACE_COLUMNS + ("vxm", "vym", "vxs", "vys")
 
 STATUS = ("completed", "non-finite state", "end-effector speed beyond simulation.max_speed",
           "force beyond simulation.max_force")
@@ -214,6 +217,10 @@ def _run(w, mp, ms, sp, ss, fwd, bwd, y, wires, sc, k0, k1, trace, mlog, slog):
         row[10] = f_s[1]
         row[11] = f_e[0]
         row[12] = f_e[1]
+        row[13] = sc.ee_m[2]
+        row[14] = sc.ee_m[3]
+        row[15] = sc.ee_s[2]
+        row[16] = sc.ee_s[3]
         # 4. the plant over [t_k, t_k+1]
         integrate_plant(w, t, y, tau_m, tau_s, sc)
         status = 0
@@ -243,6 +250,12 @@ def _arm_setup(section, mass_scale):
     return {"l1": section["l1"], "l2": section["l2"], "theta_true": theta_true,
             "theta_model": theta_model, "x0": np.array(section["start"], dtype=np.float64),
             "q0": q0}
+
+
+def _oldest(held, nominal):
+    k = np.arange(held.size)
+    got = held >= 0
+    return int(np.max(k[got] - held[got])) if np.any(got) else int(nominal)
 
 
 def _floats(a):
@@ -282,18 +295,26 @@ def build_loop(scenario):
     scale = scenario["uncertainty"]["mass_scale"]
     master = _arm_setup(scenario["master"], scale)
     slave = _arm_setup(scenario["slave"], scale)
+    gains = {k: v for k, v in scenario["controller"].items() if k != "name"}
+    forward_held, backward_held = make_schedules(scenario["delay"], n_steps, dt)
     d1 = delay_samples(scenario["delay"]["forward"], dt)
     d2 = delay_samples(scenario["delay"]["backward"], dt)
-    gains = {k: v for k, v in scenario["controller"].items() if k != "name"}
-    setup = LoopSetup(dt=dt, n_steps=n_steps, forward_delay_steps=d1, backward_delay_steps=d2,
+    setup = LoopSetup(dt=dt, n_steps=n_steps,
+                      forward_delay_steps=delay_samples(gains.get("assumed_forward",
+                                                                  scenario["delay"]["forward"]), dt),
+                      backward_delay_steps=delay_samples(gains.get("assumed_backward",
+                                                                   scenario["delay"]["backward"]), dt),
                       impedance_m=scenario["impedance"]["m"],
                       impedance_b=scenario["impedance"]["b"], master=master, slave=slave,
-                      environment=environment, gains=gains)
+                      environment=environment, gains=gains,
+                      channel_forward_steps=d1, channel_backward_steps=d2,
+                      max_forward_steps=_oldest(forward_held, d1),
+                      max_backward_steps=_oldest(backward_held, d2))
     spec = CONTROLLERS[scenario["controller"]["name"]]
     master_half, slave_half = spec.build(setup)
     notes = list(spec.check(setup)) if spec.check else []
-    forward = make_channel(constant_schedule(n_steps, d1), master_half.rest_packet)
-    backward = make_channel(constant_schedule(n_steps, d2), slave_half.rest_packet)
+    forward = make_channel(forward_held, master_half.rest_packet)
+    backward = make_channel(backward_held, slave_half.rest_packet)
     world = World(_floats(master["theta_true"]), master["l1"], master["l2"], _floats(master["x0"]),
                   _floats(slave["theta_true"]), slave["l1"], slave["l2"], _floats(slave["x0"]),
                   operator, environment, dt, sim["substeps"], sim["max_speed"], sim["max_force"])
@@ -323,7 +344,7 @@ class Simulator:
     def __init__(self, loop):
         self.loop = loop
         n = loop.setup.n_steps
-        self.trace = np.zeros((n, len(TRACE_COLUMNS)))
+        self.trace = np.zeros((n, len(RECORDED_COLUMNS)))
         self.master_log = np.zeros((n, max(len(loop.master.signals), 1)))
         self.slave_log = np.zeros((n, max(len(loop.slave.signals), 1)))
         self.y = loop.y0.copy()
@@ -397,14 +418,14 @@ def simulate(scenario, controller=None, overrides=None):
     resolved = load_scenario(scenario, controller=controller, overrides=overrides)
     loop = build_loop(resolved)
     raw = run_loop(loop)
-    trace = {name: raw.trace[:, i].copy() for i, name in enumerate(TRACE_COLUMNS)}
+    trace = {name: raw.trace[:, i].copy() for i, name in enumerate(RECORDED_COLUMNS)}
     for i, name in enumerate(loop.master.signals):
         trace[name] = raw.master_log[:, i].copy()
     for i, name in enumerate(loop.slave.signals):
         trace[name] = raw.slave_log[:, i].copy()
     stable = raw.status == 0
-    metrics = compute_metrics(trace, resolved, loop.setup.forward_delay_steps,
-                              loop.setup.backward_delay_steps, stable, STATUS[raw.status])
+    metrics = compute_metrics(trace, resolved, loop.setup.channel_forward_steps,
+                              loop.setup.channel_backward_steps, stable, STATUS[raw.status])
     metrics["wall_time"] = raw.wall_time
     metrics["real_time_factor"] = (raw.n * loop.setup.dt / raw.wall_time
                                    if raw.wall_time > 0 else None)

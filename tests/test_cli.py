@@ -82,3 +82,33 @@ def test_unstable_run_is_still_a_success_and_says_so(tmp_path, capsys):
     assert "unstable" in captured.err
     assert metrics["samples"] < 20000
     assert {p.name for p in out.iterdir()} == RUN_FILES
+
+
+def test_compare_writes_the_figure_the_tables_and_a_folder_per_controller(tmp_path, capsys):
+    out = tmp_path / "cmp"
+    names = ["adaptive", "pd-damping", "wave-variable", "tdpa", "smith", "position-force"]
+    assert main(["compare", "paper-fig3", "--controllers", ",".join(names), "--out", str(out),
+                 "--set", "simulation.duration=1"]) == 0
+    assert {p.name for p in out.iterdir()} == {"compare.png", "metrics.md", "metrics.csv", *names}
+    for name in names:
+        assert {p.name for p in (out / name).iterdir()} == RUN_FILES
+    rows = (out / "metrics.csv").read_text().splitlines()
+    assert rows[0].startswith("controller,stable,settled") and len(rows) == 7
+    assert "| felt stiffness in contact |" in (out / "metrics.md").read_text()
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["compare", "paper-fig3", "--controllers", "adaptive,nope"], "nope"),
+    (["compare", "paper-fig3", "--controllers", "adaptive,adaptive"], "twice"),
+    (["compare", "paper-fig3", "--controllers", ""], "--controllers"),
+    (["compare", "paper-fig3", "--controllers", "adaptive", "--set", "delay.loss=2"],
+     "delay.loss"),
+    (["compare", "paper-fig3", "--controllers", "smith,tdpa", "--set",
+      "controller.model_ke=-1"], "controller.model_ke"),
+])
+def test_compare_refuses_bad_input_before_writing(tmp_path, capsys, args, needle):
+    out = tmp_path / "never"
+    assert main(args + ["--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and needle in err
+    assert not out.exists()

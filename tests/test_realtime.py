@@ -22,6 +22,7 @@ def test_a_python_loop_of_step_calls_reproduces_the_simulation(controller):
     tau_m, tau_s = np.zeros(2), np.zeros(2)
     rx_m = np.zeros(loop.backward.buffer.shape[1])
     rx_s = np.zeros(loop.forward.buffer.shape[1])
+    expected = expected[:, :13]
     got = np.zeros_like(expected)
     for k in range(loop.setup.n_steps):
         t = k * w.dt

@@ -25,8 +25,9 @@ def test_defaults_fill_every_key():
 def test_builtin_scenarios_carry_the_paper_values():
     fig3 = load_scenario("paper-fig3")
     fig4 = load_scenario("paper-fig4")
-    assert fig3["delay"] == {"forward": 0.4, "backward": 0.4}
-    assert fig4["delay"] == {"forward": 0.8, "backward": 0.8}
+    assert (fig3["delay"]["forward"], fig3["delay"]["backward"]) == (0.4, 0.4)
+    assert (fig4["delay"]["forward"], fig4["delay"]["backward"]) == (0.8, 0.8)
+    assert fig3["delay"]["model"] == "constant" and fig3["delay"]["loss"] == 0.0
     for sc in (fig3, fig4):
         assert sc["operator"]["kh"] == 5.0 and sc["operator"]["bh"] == 0.7
         assert sc["operator"]["target"] == [0.2, 0.0]
@@ -139,7 +140,7 @@ def test_the_key_reference_in_the_docs_is_up_to_date():
     from teledelay.scenario import describe_keys
 
     doc = (pathlib.Path(__file__).parents[1] / "docs" / "scenarios.md").read_text()
-    assert describe_keys() in doc, "regenerate the table of docs/scenarios.md"
+    assert describe_keys() in doc, "run python docs/regenerate.py"
 
 
 def test_the_example_of_the_scenario_docs_runs(tmp_path):

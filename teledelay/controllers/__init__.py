@@ -1,16 +1,22 @@
 """Controllers of the bilateral loop, one module per scheme, each a master and a slave half.
 
-=============  ==============================================================
-``adaptive``   the paper's method (sections 3-4): :mod:`.adaptive`
-``fixed``      the paper's known-parameter design (section 3): :mod:`.fixed`
-``pd-damping`` P+d, the compared method (Nuno et al. 2011): :mod:`.pd_damping`
-=============  ==============================================================
+==================  =========================================================
+``adaptive``        the paper's method (sections 3-4): :mod:`.adaptive`
+``fixed``           the paper's known-parameter design (section 3): :mod:`.fixed`
+``pd-damping``      P+d, the compared method (Nuno et al. 2011): :mod:`.pd_damping`
+``wave-variable``   wave variables / scattering: :mod:`.wave_variable`
+``tdpa``            time-domain passivity on position-force: :mod:`.tdpa`
+``smith``           Smith predictor with a fixed model: :mod:`.smith`
+``position-force``  plain position-force coupling: :mod:`.position_force`
+==================  =========================================================
 """
 
-from . import adaptive, fixed, pd_damping
+from . import adaptive, fixed, pd_damping, position_force, smith, tdpa, wave_variable
 from .base import ControllerHalf, ControllerSpec, LoopSetup, half_step
 
-CONTROLLERS = {spec.name: spec for spec in (adaptive.SPEC, fixed.SPEC, pd_damping.SPEC)}
+CONTROLLERS = {spec.name: spec for spec in (adaptive.SPEC, fixed.SPEC, pd_damping.SPEC,
+                                            wave_variable.SPEC, tdpa.SPEC, smith.SPEC,
+                                            position_force.SPEC)}
 
 __all__ = ["CONTROLLERS", "ControllerHalf", "ControllerSpec", "LoopSetup", "half_step",
            "get_controller"]

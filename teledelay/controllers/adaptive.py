@@ -34,7 +34,8 @@ from .local import (ACCELERATION_SOURCES, end_effector_state, local_adapt, local
 from .predictor import make_window, window_apply, window_fill, window_slide
 from .rls import make_rls, rls_update
 
-__all__ = ["SPEC", "KEYS", "build_slave_half", "design_for", "filter_coefficient"]
+__all__ = ["SPEC", "KEYS", "SHARED_KEYS", "ASSUMED_DELAY_KEYS", "build_slave_half", "design_for",
+           "filter_coefficient"]
 
 # --------------------------------------------------------------------------- keys
 
@@ -48,6 +49,14 @@ SHARED_KEYS = (
         "time constant of a low-pass on the hand force the slave is to reproduce, s "
         "(0: the paper's one-step law)", low=0.0),
 )
+
+ASSUMED_DELAY_KEYS = (
+    Key("assumed_forward", "float", None, "forward delay the controller assumes, s",
+        low=0.0, default_doc="delay.forward"),
+    Key("assumed_backward", "float", None, "backward delay the controller assumes, s",
+        low=0.0, default_doc="delay.backward"),
+)
+SHARED_KEYS = SHARED_KEYS + ASSUMED_DELAY_KEYS
 
 KEYS = SHARED_KEYS + (
     Key("covariance", "float", 1000.0,

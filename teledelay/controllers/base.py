@@ -160,7 +160,7 @@ class LoopSetup:
 
     dt: float
     n_steps: int
-    forward_delay_steps: int
+    forward_delay_steps: int  # as the controller assumes them (controller.assumed_*)
     backward_delay_steps: int
     impedance_m: float
     impedance_b: float
@@ -168,6 +168,10 @@ class LoopSetup:
     slave: dict
     environment: object
     gains: dict = field(default_factory=dict)
+    channel_forward_steps: int = 0  # the channel's nominal (mean) delays
+    channel_backward_steps: int = 0
+    max_forward_steps: int = 0  # the oldest packet the receiver ever holds
+    max_backward_steps: int = 0
 
 
 @dataclass(frozen=True)

@@ -37,11 +37,12 @@ from collections import namedtuple
 import numpy as np
 
 from .._jit import kernel
-from ..models.arm import forward_kinematics, jacobian, jacobian_dot_qd, regressor
+from ..models.arm import forward_kinematics, gravity_torque, jacobian, jacobian_dot_qd, regressor
 from .rls import make_rls, rls_update
 
 __all__ = ["LocalParams", "LocalState", "ACCELERATION_SOURCES", "make_local",
-           "end_effector_state", "local_adapt", "local_torque"]
+           "end_effector_state", "local_adapt", "local_torque", "GRAVITY_MODELS",
+           "gravity_parameters", "make_kinematics", "gravity_compensated_torque"]
 
 ACCELERATION_SOURCES = ("sensor", "difference")
 _SENSOR, _DIFFERENCE = range(len(ACCELERATION_SOURCES))
@@ -151,3 +152,33 @@ def local_torque(lp, ls, q, qd, xdd_des, f_ext, tau):
     prev[6] = f_ext[0]
     prev[7] = f_ext[1]
     ls.has_prev[0] = 1
+
+
+# --------------------------------------------------------------------------- classical schemes
+
+GRAVITY_MODELS = ("exact", "model")
+
+
+def gravity_parameters(arm, which):
+    """Parameters of the gravity compensation of the classical schemes.
+
+    ``"exact"``: the true parameters (the schemes assume gravity known); ``"model"``: the
+    controllers' uncertain model (``uncertainty.mass_scale``).
+    """
+    if which not in GRAVITY_MODELS:
+        raise ValueError(f"gravity must be one of {', '.join(GRAVITY_MODELS)}")
+    return np.array(arm["theta_true"] if which == "exact" else arm["theta_model"], dtype=np.float64)
+
+
+def make_kinematics(arm, dt):
+    """Local parameters and state for a scheme that only needs ``chi`` and ``J``."""
+    return make_local(arm["l1"], arm["l2"], arm["x0"], 0.0, arm["theta_model"], 1.0,
+                      adapt=False, dt=dt)
+
+
+@kernel
+def gravity_compensated_torque(theta_g, J, q, f, grav, tau):
+    """``tau = g(q) + J^T f``: gravity compensation and the force ``f`` at the hand."""
+    gravity_torque(theta_g, q, grav)
+    tau[0] = grav[0] + J[0, 0] * f[0] + J[1, 0] * f[1]
+    tau[1] = grav[1] + J[0, 1] * f[0] + J[1, 1] * f[1]

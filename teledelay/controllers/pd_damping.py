@@ -98,10 +98,14 @@ register_half(PDDampingState, pd_damping_step)
 
 
 def gain_condition(setup):
-    """``(holds, lhs, rhs)`` of ``4 B_m B_s > (T_m^2 + T_s^2) K_m K_s`` for this run."""
+    """``(holds, lhs, rhs)`` of ``4 B_m B_s > (T_m^2 + T_s^2) K_m K_s`` for this run.
+
+    ``T_m``, ``T_s`` are the largest ages of what each receiver holds over the run
+    (the bounded-delay condition; losses held over count as delay).
+    """
     g = setup.gains
-    tm = setup.forward_delay_steps * setup.dt
-    ts = setup.backward_delay_steps * setup.dt
+    tm = setup.max_forward_steps * setup.dt  # the bounds T_bar of the condition
+    ts = setup.max_backward_steps * setup.dt
     lhs = 4.0 * g["master_damping"] * g["slave_damping"]
     rhs = (tm * tm + ts * ts) * g["master_stiffness"] * g["slave_stiffness"]
     return lhs > rhs, lhs, rhs

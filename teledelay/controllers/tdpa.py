@@ -1,0 +1,128 @@
+"""Time-domain passivity approach (``tdpa``) on top of position-force coupling.
+
+Passivity observers and controllers on each side of the delayed two-port, after
+B. Hannaford, J.-H. Ryu, "Time-domain passivity control of haptic interfaces", IEEE T-RA
+18(1) 2002, and J.-H. Ryu, J. Artigas, C. Preusche, "A passive bilateral control scheme
+for a teleoperator with time-varying communication delay", Mechatronics 20 (2010)
+812-823 (the energy-reference form for delayed channels).
+
+The coupling is that of ``position-force``. The two-port between the hand and the
+slave has a master port (force ``f_m`` the master applies against the hand, velocity
+``xd_m``) and a slave port (force ``f_s`` applied to the slave, velocity ``xd_s``); the
+power entering it is ``f_m . xd_m`` at the master and ``-f_s . xd_s`` at the slave. Each
+side observes, sample by sample, the energy that has entered (``E_in``) and left
+(``E_out``) through its port, and sends its ``E_in`` along with its packet. The
+two-port is passive if no side ever lets out more than the other side has put in::
+
+    E_out,s(k) <= E_in,m(k - d1)        E_out,m(k) <= E_in,s(k - d2)
+
+Each side's passivity controller enforces its inequality with a variable damper along
+its velocity: when the force would let out more than the energy received, the force
+is changed along ``xd`` by just enough (``f <- f -/+ alpha xd``, ``alpha >= 0``).
+The damper dissipates energy, so the observed energy of the two-port,
+``E_in,m + E_in,s - E_out,m - E_out,s``, never becomes negative. Energies use the
+velocity sampled at the start of each period, as the time-domain observers do.
+"""
+
+from collections import namedtuple
+
+import numpy as np
+
+from .._jit import kernel
+from .base import ControllerHalf, ControllerSpec, register_half
+from .local import end_effector_state, gravity_compensated_torque
+from .position_force import KEYS, make_params, master_display_force, slave_pd_force
+
+__all__ = ["SPEC", "passivity_controller"]
+
+TDPAMasterState = namedtuple("TDPAMasterState", ["local", "chi", "grav", "f", "energy"])
+TDPASlaveState = namedtuple("TDPASlaveState", ["local", "chi", "grav", "energy"])
+# energy = [E_in, E_out, dissipated] of this side's port
+
+SIGNALS_M = ("E_in_m", "E_out_m", "E_dissipated_m")
+SIGNALS_S = ("E_in_s", "E_out_s", "E_dissipated_s")
+
+_SMALL_SPEED2 = 1e-12
+
+
+@kernel
+def passivity_controller(force, velocity, out_sign, energy, received_in, dt):
+    """Observe one port and keep its output energy below ``received_in``, in place.
+
+    ``out_sign * force . velocity`` is the power leaving the two-port through this port
+    (``+1`` at the slave, where ``f_s . xd_s`` is delivered to the slave; ``-1`` at the
+    master). Updates ``energy = [E_in, E_out, dissipated]`` and returns the damping
+    ``alpha`` applied.
+    """
+    p_out = out_sign * (force[0] * velocity[0] + force[1] * velocity[1])
+    alpha = 0.0
+    speed2 = velocity[0] * velocity[0] + velocity[1] * velocity[1]
+    allowed = max(received_in - energy[1], 0.0) / dt
+    if p_out > allowed and speed2 > _SMALL_SPEED2:
+        alpha = (p_out - allowed) / speed2
+        for i in range(2):
+            force[i] -= out_sign * alpha * velocity[i]
+        p_out = allowed
+        energy[2] += alpha * speed2 * dt
+    if p_out > 0.0:
+        energy[1] += p_out * dt
+    else:
+        energy[0] -= p_out * dt
+    return alpha
+
+
+@kernel
+def tdpa_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
+    q = meas[0:2]
+    end_effector_state(p.local, s.local, q, meas[2:4], s.chi)
+    master_display_force(p, s.chi, rx[0:2], force)
+    passivity_controller(force, s.chi[2:4], -1.0, s.energy, rx[2], p.local.dt)
+    for i in range(2):
+        s.f[i] = -force[i]
+    gravity_compensated_torque(p.theta_g, s.local.J, q, s.f, s.grav, tau)
+    for j in range(4):
+        tx[j] = s.chi[j]
+    tx[4] = s.energy[0]
+    for j in range(3):
+        log[j] = s.energy[j]
+
+
+@kernel
+def tdpa_slave_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
+    q = meas[0:2]
+    end_effector_state(p.local, s.local, q, meas[2:4], s.chi)
+    slave_pd_force(p, s.chi, rx[0:4], force)
+    passivity_controller(force, s.chi[2:4], 1.0, s.energy, rx[4], p.local.dt)
+    gravity_compensated_torque(p.theta_g, s.local.J, q, force, s.grav, tau)
+    tx[0] = meas[6]
+    tx[1] = meas[7]
+    tx[2] = s.energy[0]
+    for j in range(3):
+        log[j] = s.energy[j]
+
+
+register_half(TDPAMasterState, tdpa_master_step)
+register_half(TDPASlaveState, tdpa_slave_step)
+
+
+def build(setup):
+    mp, mls = make_params(setup, "master")
+    sp, sls = make_params(setup, "slave")
+    master = ControllerHalf("master", mp, TDPAMasterState(mls, np.zeros(4), np.zeros(2),
+                                                          np.zeros(2), np.zeros(3)),
+                            tx_width=5, signals=SIGNALS_M)
+    slave = ControllerHalf("slave", sp, TDPASlaveState(sls, np.zeros(4), np.zeros(2),
+                                                        np.zeros(3)),
+                           tx_width=3, signals=SIGNALS_S)
+    return master, slave
+
+
+SPEC = ControllerSpec(
+    name="tdpa",
+    description="time-domain passivity: position-force coupling with passivity observers "
+                "and controllers on both ports of the delayed two-port",
+    keys=KEYS,
+    build=build,
+    reference="Hannaford & Ryu, IEEE T-RA 18(1) 2002; Ryu, Artigas & Preusche, "
+              "Mechatronics 20 (2010)",
+)
