@@ -49,15 +49,21 @@ def _print_metrics(metrics, stream=None):
 
 
 def _cmd_list(args):
+    import tomllib
+
     from .controllers import CONTROLLERS
     from .scenario import BUILTINS, load_scenario
+    from .sweep import BUILTIN_SWEEPS
 
     print("scenarios:")
     for name in BUILTINS:
-        print(f"  {name:<14} {load_scenario(name)['description']}")
+        print(f"  {name:<16} {load_scenario(name)['description']}")
     print("controllers:")
     for name, spec in CONTROLLERS.items():
-        print(f"  {name:<14} {spec.description}")
+        print(f"  {name:<16} {spec.description}")
+    print("sweeps:")
+    for name, path in BUILTIN_SWEEPS.items():
+        print(f"  {name:<16} {tomllib.loads(path.read_text()).get('description', '')}")
     return 0
 
 
@@ -129,6 +135,43 @@ def _cmd_compare(args):
     return 0
 
 
+def _need_pyarrow():
+    from .keys import ScenarioError
+
+    try:
+        import pyarrow  # noqa: F401
+    except ImportError:
+        raise ScenarioError("sweeps write Parquet and need pyarrow: pip install "
+                            "'teledelay[sweep]'") from None
+
+
+def _cmd_sweep(args):
+    from .keys import ScenarioError
+    from .sweep import load_spec, run_sweep
+
+    _need_pyarrow()
+    spec = load_spec(args.spec)
+    if args.workers is not None and args.workers < 1:
+        raise ScenarioError("--workers: must be at least 1")
+    out = _check_out(args.out)
+    summary = run_sweep(spec, out, workers=args.workers, scheduler=args.scheduler,
+                        retry_failed=args.retry_failed)
+    print(f"sweep: {summary['runs']} runs in {out}/results.parquet ({summary['ran']} run now, "
+          f"{summary['skipped']} skipped; {summary['unstable']} unstable, "
+          f"{summary['failed']} failed)")
+    return 0
+
+
+def _cmd_plot_sweep(args):
+    from .sweep_plots import plot_sweep
+
+    _need_pyarrow()
+    keys = [k.strip() for k in args.keys.split(",")] if args.keys else None
+    for path in plot_sweep(args.folder, metric=args.metric, keys=keys):
+        print(f"wrote {path}")
+    return 0
+
+
 def build_parser():
     parser = _Parser(prog="teledelay",
                      description="Force-reflecting teleoperation under delay and model "
@@ -157,6 +200,19 @@ def build_parser():
     p.add_argument("--out", help="output folder (default runs/compare-<scenario>-<time>)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     p.set_defaults(func=_cmd_compare)
+    p = sub.add_parser("sweep", help="many runs from a sweep spec, resumable")
+    p.add_argument("spec", help="built-in sweep name (paper-delay-map) or sweep spec TOML")
+    p.add_argument("--out", required=True, help="output folder (results.parquet, maps)")
+    p.add_argument("--workers", type=int, help="local worker processes (default: every core)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on a Dask distributed cluster, e.g. tcp://10.0.0.5:8786")
+    p.add_argument("--retry-failed", action="store_true", help="run again the runs that raised")
+    p.set_defaults(func=_cmd_sweep)
+    p = sub.add_parser("plot-sweep", help="stability and metric maps of a sweep")
+    p.add_argument("folder", help="the --out folder of a sweep")
+    p.add_argument("--metric", default="settling_time", help="metric to map (default settling_time)")
+    p.add_argument("--keys", help="the swept keys to map, one or two, comma-separated")
+    p.set_defaults(func=_cmd_plot_sweep)
     return parser
 
 

@@ -15,6 +15,8 @@ aside; overrides of ``controller.key`` go to the controller that runs.
 """
 
 import copy
+import functools
+import json
 import math
 import pathlib
 import tomllib
@@ -325,6 +327,15 @@ def _check_reach(sc, arm_name, points):
                 f"away from its singular boundaries")
 
 
+@functools.lru_cache(maxsize=256)
+def _reference_points(operator_json, duration):
+    """Every hand position the reference asks for (cached: sweeps validate many runs)."""
+    op = json.loads(operator_json)
+    operator = make_operator(op["kh"], op["bh"], op["target"], op["reference"], op["alpha0"],
+                             op["onset"], op["rise_time"], op["frequency"], op["waypoints"])
+    return [tuple(p) for p in reference_extremes(operator, duration)]
+
+
 def _cross_checks(sc):
     simulation = sc["simulation"]
     if simulation["duration"] < simulation["dt"]:
@@ -356,9 +367,7 @@ def _cross_checks(sc):
             raise ScenarioError("operator.waypoints: times must be >= 0")
         if any(b <= a for a, b in zip(times, times[1:])):
             raise ScenarioError("operator.waypoints: times must increase strictly")
-    operator = make_operator(op["kh"], op["bh"], op["target"], op["reference"], op["alpha0"],
-                             op["onset"], op["rise_time"], op["frequency"], op["waypoints"])
-    points = reference_extremes(operator, simulation["duration"])
+    points = _reference_points(json.dumps(op, sort_keys=True), simulation["duration"])
     _check_reach(sc, "master", points)
     _check_reach(sc, "slave", points)
     for arm_name in ("master", "slave"):
