@@ -105,19 +105,11 @@ def _cmd_reproduce(args):
 
 def _cmd_compare(args):
     from .compare import compare
-    from .controllers import CONTROLLERS
-    from .keys import ScenarioError
+    from .controllers import check_controller_names
     from .scenario import load_scenario
 
-    names = [c.strip() for c in args.controllers.split(",") if c.strip()]
-    if not names:
-        raise ScenarioError("--controllers: give at least one controller")
-    for name in names:
-        if name not in CONTROLLERS:
-            raise ScenarioError(f"--controllers: unknown controller \"{name}\" "
-                                f"(known: {', '.join(CONTROLLERS)})")
-    if len(set(names)) != len(names):
-        raise ScenarioError("--controllers: a controller is named twice")
+    names = check_controller_names(
+        [c.strip() for c in args.controllers.split(",") if c.strip()], "--controllers")
     scenario = None
     for name in names:  # validate every run before anything is written
         scenario = load_scenario(args.scenario, controller=name, overrides=args.set)

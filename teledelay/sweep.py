@@ -41,7 +41,7 @@ import tomllib
 
 import numpy as np
 
-from .controllers import CONTROLLERS
+from .controllers import check_controller_names
 from .keys import ScenarioError
 from .scenario import BUILTINS, load_scenario, to_toml
 
@@ -117,12 +117,7 @@ def load_spec(source):
     if (not isinstance(controllers, list) or not controllers
             or not all(isinstance(c, str) for c in controllers)):
         raise _spec_error("controllers: expected a non-empty list of controller names")
-    for c in controllers:
-        if c not in CONTROLLERS:
-            raise _spec_error(f"controllers: unknown controller \"{c}\" "
-                              f"(known: {', '.join(CONTROLLERS)})")
-    if len(set(controllers)) != len(controllers):
-        raise _spec_error("controllers: a controller is listed twice")
+    check_controller_names(controllers, "controllers")
     description = raw.get("description", "")
     if not isinstance(description, str):
         raise _spec_error("description: expected a string")

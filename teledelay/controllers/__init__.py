@@ -19,7 +19,7 @@ CONTROLLERS = {spec.name: spec for spec in (adaptive.SPEC, fixed.SPEC, pd_dampin
                                             position_force.SPEC)}
 
 __all__ = ["CONTROLLERS", "ControllerHalf", "ControllerSpec", "LoopSetup", "half_step",
-           "get_controller"]
+           "get_controller", "check_controller_names"]
 
 
 def get_controller(name):
@@ -28,3 +28,18 @@ def get_controller(name):
         return CONTROLLERS[name]
     except KeyError:
         raise KeyError(f"unknown controller \"{name}\" (known: {', '.join(CONTROLLERS)})") from None
+
+
+def check_controller_names(names, where):
+    """Refuse an empty list, an unknown name or a repeated one; ``where`` names the input."""
+    from ..keys import ScenarioError
+
+    if not names:
+        raise ScenarioError(f"{where}: give at least one controller")
+    for name in names:
+        if name not in CONTROLLERS:
+            raise ScenarioError(f"{where}: unknown controller \"{name}\" "
+                                f"(known: {', '.join(CONTROLLERS)})")
+    if len(set(names)) != len(names):
+        raise ScenarioError(f"{where}: a controller is named twice")
+    return list(names)
