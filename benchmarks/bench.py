@@ -9,8 +9,9 @@ Reports
 2. cost per control sample of the adaptive loop at delays of 10 ms, 0.4 s, 2 s and 5 s
    each way;
 3. one ``step`` of each controller half called from Python: median and 99th percentile;
-4. compile: a fresh process with an empty compile cache, then with a warm one; and a
-   whole ``teledelay run paper-fig3`` in a fresh process with a warm cache.
+4. compile: a fresh process with an empty compile cache (the adaptive loop, then the
+   six others), then with a warm one; and a whole ``teledelay run paper-fig3`` in a
+   fresh process with a warm cache.
 """
 
 import argparse
@@ -62,7 +63,10 @@ def run_fig4(repeats):
     print(f"| real-time factor (loop) | {20.0 / best:.0f}x | {20.0 / median:.0f}x |")
     print(f"| simulate() including setup and metrics | {total_best * 1e3:.1f} ms | "
           f"{total_median * 1e3:.1f} ms |")
-    for c in ("pd-damping", "fixed"):
+    for c in teledelay.controllers.CONTROLLERS:
+        if c == "adaptive":
+            continue
+        teledelay.simulate("paper-fig4", controller=c)
         b, m, _ = loop_wall("paper-fig4", c, None, repeats)
         print(f"| loop wall time, {c} | {b * 1e3:.1f} ms | {m * 1e3:.1f} ms |")
 
@@ -88,7 +92,7 @@ def run_steps(n_calls):
     print("| controller | half | median | 99th percentile |\n|---|---|---|---|")
     q0 = teledelay.TwoLinkArm().inverse_kinematics([-0.1, 0.25])
     z = np.zeros(2)
-    for controller in ("adaptive", "fixed", "pd-damping"):
+    for controller in teledelay.controllers.CONTROLLERS:
         master, slave = teledelay.controller_halves("paper-fig4", controller=controller)
         for half, other in ((master, slave), (slave, master)):
             meas = teledelay.Measurements(q0, z, z, z, other.rest_packet, -1)
@@ -114,20 +118,24 @@ def run_compile():
     section("compilation and a fresh process")
     tmp = pathlib.Path(tempfile.mkdtemp(prefix="teledelay-bench-"))
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp / "cache"))
-    code = ("import teledelay\n"
-            "for c in ('adaptive', 'pd-damping', 'fixed'):\n"
-            "    teledelay.simulate('paper-fig3', controller=c, "
-            "overrides={'simulation.duration': 0.01})\n")
-    cold = fresh_process(code, env)
-    warm = fresh_process(code, env)
+    one = ("import teledelay\n"
+           "teledelay.simulate('paper-fig3', overrides={'simulation.duration': 0.01})\n")
+    every = ("import teledelay\n"
+             "for c in teledelay.controllers.CONTROLLERS:\n"
+             "    teledelay.simulate('paper-fig3', controller=c, "
+             "overrides={'simulation.duration': 0.01})\n")
+    cold_one = fresh_process(one, env)
+    cold_all = fresh_process(every, env)
+    warm = fresh_process(every, env)
     teledelay_cmd = shutil.which("teledelay") or "teledelay"
     t0 = time.perf_counter()
     subprocess.run([teledelay_cmd, "run", "paper-fig3", "--out", str(tmp / "run")], check=True,
                    env=env, capture_output=True)
     cli = time.perf_counter() - t0
     print("| measure | wall |\n|---|---|")
-    print(f"| fresh process, empty cache: import + compile the three controllers | {cold:.1f} s |")
-    print(f"| fresh process, warm cache: the same | {warm:.2f} s |")
+    print(f"| fresh process, empty cache: import + compile the adaptive loop | {cold_one:.1f} s |")
+    print(f"| fresh process: compile the other six controllers' loops | {cold_all:.1f} s |")
+    print(f"| fresh process, warm cache: import + load all seven | {warm:.2f} s |")
     print(f"| `teledelay run paper-fig3` (20 s at 1 kHz, four files written), warm cache | "
           f"{cli:.2f} s |")
     shutil.rmtree(tmp, ignore_errors=True)

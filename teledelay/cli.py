@@ -30,6 +30,11 @@ def _check_out(path):
     p = pathlib.Path(path)
     if p.exists() and not p.is_dir():
         raise ScenarioError(f"--out: {path} exists and is not a folder")
+    for parent in p.parents:  # the folder will be created: nothing on the way may be a file
+        if parent.exists():
+            if not parent.is_dir():
+                raise ScenarioError(f"--out: {parent} is a file, so {path} cannot be created")
+            break
     return p
 
 
@@ -91,11 +96,15 @@ def _cmd_run(args):
 
 
 def _cmd_reproduce(args):
+    from .keys import ScenarioError
     from .reproduce import STUDY, reproduce
-    from .scenario import load_scenario
+    from .scenario import load_scenario, parse_assignment
 
     for _, name, _ in STUDY:  # validate every override before anything is written
         load_scenario(name, overrides=args.set)
+    if any(parse_assignment(a)[0] == "controller.name" for a in args.set):
+        raise ScenarioError("controller.name: reproduce runs the paper's study, adaptive "
+                            "against pd-damping; use teledelay compare for other controllers")
     out = _check_out(args.out or pathlib.Path("runs") / f"reproduce-{_timestamp()}")
     results = reproduce(out, overrides=args.set or None)
     _warn(results.values())
@@ -106,10 +115,13 @@ def _cmd_reproduce(args):
 def _cmd_compare(args):
     from .compare import compare
     from .controllers import check_controller_names
+    from .keys import ScenarioError
     from .scenario import load_scenario
 
     names = check_controller_names(
         [c.strip() for c in args.controllers.split(",") if c.strip()], "--controllers")
+    if args.workers < 1:
+        raise ScenarioError("--workers: must be at least 1")
     scenario = None
     for name in names:  # validate every run before anything is written
         scenario = load_scenario(args.scenario, controller=name, overrides=args.set)
@@ -128,13 +140,13 @@ def _cmd_compare(args):
 
 
 def _need_pyarrow():
+    import importlib.util
+
     from .keys import ScenarioError
 
-    try:
-        import pyarrow  # noqa: F401
-    except ImportError:
+    if importlib.util.find_spec("pyarrow") is None:
         raise ScenarioError("sweeps write Parquet and need pyarrow: pip install "
-                            "'teledelay[sweep]'") from None
+                            "'teledelay[sweep]'")
 
 
 def _cmd_sweep(args):
@@ -158,7 +170,7 @@ def _cmd_plot_sweep(args):
     from .sweep_plots import plot_sweep
 
     _need_pyarrow()
-    keys = [k.strip() for k in args.keys.split(",")] if args.keys else None
+    keys = [k.strip() for k in args.keys.split(",")] if args.keys is not None else None
     for path in plot_sweep(args.folder, metric=args.metric, keys=keys):
         print(f"wrote {path}")
     return 0

@@ -82,9 +82,12 @@ def _panel_column(axes, res, title):
     _forces(axes[2], res, ("fhx", "$F_h$ (hand)", COLORS["hand"]),
             ("fsx", "$F_s$ (slave)", COLORS["slave"]), transient)
     axes[2].set_xlabel("time (s)")
+    t = res.trace["t"]
+    t0 = float(t[0]) if t.size else 0.0
+    t1 = float(t[-1]) if t.size > 1 else t0 + res.scenario["simulation"]["dt"]
     for ax in axes:
         ax.grid(True, lw=0.3, alpha=0.5)
-        ax.set_xlim(res.trace["t"][0], res.trace["t"][-1] if res.trace["t"].size else 1)
+        ax.set_xlim(t0, t1)
     if not res.stable:
         axes[0].text(0.02, 0.95, f"unstable ({res.metrics['status']}): stopped early",
                      transform=axes[0].transAxes, ha="left", va="top", color="red", fontsize=8,

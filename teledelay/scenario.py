@@ -32,6 +32,8 @@ __all__ = ["SECTIONS", "BUILTINS", "load_scenario", "parse_assignment", "to_toml
            "builtin_path", "ScenarioError", "MAX_SAMPLES", "WORKSPACE_MARGIN"]
 
 MAX_SAMPLES = 5_000_000
+MAX_DELAY = 100.0  # s, one way
+MAX_DELAY_SAMPLES = 1_000_000  # round trip, in samples: the predictor's window
 WORKSPACE_MARGIN = 0.05  # keep hand positions 5 % of the reach away from singular boundaries
 
 _POSITIVE = dict(low=0.0, low_open=True)
@@ -63,13 +65,13 @@ SECTIONS = {
             "a run whose forces exceed this is stopped as unstable, N", **_POSITIVE),
     ),
     "delay": (
-        Key("forward", "float", 0.4, "mean master -> slave delay, s", **_NON_NEGATIVE),
-        Key("backward", "float", 0.4, "mean slave -> master delay, s", **_NON_NEGATIVE),
+        Key("forward", "float", 0.4, "mean master -> slave delay, s", low=0.0, high=MAX_DELAY),
+        Key("backward", "float", 0.4, "mean slave -> master delay, s", low=0.0, high=MAX_DELAY),
         Key("model", "str", "constant",
             "channel: constant delay, smoothly varying delay, or per-packet jitter",
             choices=CHANNEL_MODELS),
         Key("min", "float", 0.0, "varying: smallest one-way delay, s", **_NON_NEGATIVE),
-        Key("max", "float", 1.0, "varying: largest one-way delay, s", **_NON_NEGATIVE),
+        Key("max", "float", 1.0, "varying: largest one-way delay, s", low=0.0, high=MAX_DELAY),
         Key("period", "float", 2.0, "varying: period of the sine, time to cross the band "
             "for the walk, s", **_POSITIVE),
         Key("shape", "str", "sine", "varying: sinusoidal or bounded random walk",
@@ -148,7 +150,10 @@ def _read_source(source):
     """(raw mapping, label) from a built-in name, a TOML path or a mapping."""
     if isinstance(source, dict):
         raw = copy.deepcopy(source)
-        return raw, str(raw.pop("_label", "scenario"))  # a resolved scenario resolves again
+        # a resolved scenario resolves again: its other controllers' tables go back in
+        for name, table in raw.pop("_controller_tables", {}).items():
+            raw.setdefault("controller", {}).setdefault(name, dict(table))
+        return raw, str(raw.pop("_label", "scenario"))
     text = str(source)
     if text in BUILTINS:
         path = BUILTINS[text]
@@ -157,6 +162,8 @@ def _read_source(source):
         if not (text.endswith(".toml") or path.exists()):
             raise ScenarioError(
                 f"unknown scenario \"{text}\" (built-ins: {', '.join(BUILTINS)}; or a .toml path)")
+        if path.is_dir():
+            raise ScenarioError(f"scenario \"{text}\" is a folder, not a TOML file")
         if not path.is_file():
             raise ScenarioError(f"scenario file \"{text}\" does not exist")
     try:
@@ -164,9 +171,30 @@ def _read_source(source):
             raw = tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(f"{path}: not a text file (TOML is UTF-8)") from None
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot be read ({exc.strerror})") from None
     return raw, path.stem
+
+
+def _plain(value):
+    """NumPy scalars and arrays as Python numbers and lists (the API accepts both)."""
+    import numpy as np
+
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating):
+        return float(value)
+    return value
 
 
 def parse_assignment(text):
@@ -268,13 +296,14 @@ def _resolve_controller(given, controller):
     if not isinstance(name, str):
         raise ScenarioError("controller.name: expected a string")
     if name not in CONTROLLERS:
-        where = "--controller" if controller is not None else "controller.name"
+        where = "controller" if controller is not None else "controller.name"
         raise ScenarioError(
             f"{where}: unknown controller \"{name}\" (known: {', '.join(CONTROLLERS)})")
     given.pop("name", None)
     spec = CONTROLLERS[name]
     sub = {}
     direct = {}
+    tables = {}
     for key, value in given.items():
         if isinstance(value, dict):
             if key not in CONTROLLERS:
@@ -282,16 +311,18 @@ def _resolve_controller(given, controller):
                     f"controller.{key}: unknown controller sub-table "
                     f"(known: {', '.join(CONTROLLERS)})")
             # every sub-table is validated, even those that do not run
-            _check_section(key, CONTROLLERS[key].keys, value, where=f"controller.{key}")
+            checked = _check_section(key, CONTROLLERS[key].keys, value, where=f"controller.{key}")
             if key == name:
                 sub = value
+            elif value:
+                tables[key] = {k: checked[k] for k in value}
         else:
             direct[key] = value
     for key, value in direct.items():
         _check_direct_key(name, key, value)
     merged = {**sub, **direct}
     gains = _check_section("controller", spec.keys, merged)
-    return {"name": name, **gains}
+    return {"name": name, **gains}, tables
 
 
 def _fill_from_other_keys(sc):
@@ -305,13 +336,19 @@ def _fill_from_other_keys(sc):
             ctrl[key.name] = sc[section][name]
 
 
-def _check_reach(sc, arm_name, points):
+def _check_reach(sc, arm_name, points, key):
     arm = sc[arm_name]
     l1, l2 = arm["l1"], arm["l2"]
     reach = l1 + l2
     margin = WORKSPACE_MARGIN * reach
     inner = abs(l1 - l2) + margin
     outer = reach - margin
+    if inner >= outer:
+        short = "l1" if l1 < l2 else "l2"
+        raise ScenarioError(
+            f"{arm_name}.{short}: links of {l1:g} and {l2:g} m leave no workspace away from the "
+            f"singular boundaries (the shorter must be over {WORKSPACE_MARGIN / (1 - WORKSPACE_MARGIN):.3g} "
+            f"of the longer)")
     sx, sy = arm["start"]
     r0 = math.hypot(sx, sy)
     if not inner <= r0 <= outer:
@@ -322,9 +359,14 @@ def _check_reach(sc, arm_name, points):
         r = math.hypot(sx + px, sy + py)
         if not inner <= r <= outer:
             raise ScenarioError(
-                f"operator.target: the hand reference asks for ({px:g}, {py:g}) m from the start, "
+                f"{key}: the hand reference asks for ({px:g}, {py:g}) m from the start, "
                 f"{r:.3g} m from the {arm_name} base; the arm reaches {inner:.3g} to {outer:.3g} m "
                 f"away from its singular boundaries")
+
+
+def sample_count(simulation):
+    """Control samples of a run: ``t = 0, T, 2T, ...`` below ``duration`` (1e-9 slack)."""
+    return max(1, int(math.floor(simulation["duration"] / simulation["dt"] + 1e-9)))
 
 
 @functools.lru_cache(maxsize=256)
@@ -342,12 +384,24 @@ def _cross_checks(sc):
         raise ScenarioError(
             f"simulation.duration: must be >= simulation.dt ({simulation['dt']:g} s), "
             f"got {simulation['duration']:g}")
-    n = int(round(simulation["duration"] / simulation["dt"]))
+    n = sample_count(simulation)
     if n > MAX_SAMPLES:
         raise ScenarioError(
             f"simulation.duration: {simulation['duration']:g} s at dt {simulation['dt']:g} s is "
             f"{n} samples, more than the {MAX_SAMPLES} one run may record")
     delay = sc["delay"]
+    for fwd, bwd in (("delay.forward", "delay.backward"),
+                     ("controller.assumed_forward", "controller.assumed_backward")):
+        sec_f, key_f = fwd.split(".")
+        sec_b, key_b = bwd.split(".")
+        if key_f not in sc[sec_f]:
+            continue
+        samples = (sc[sec_f][key_f] + sc[sec_b][key_b]) / simulation["dt"]
+        if samples > MAX_DELAY_SAMPLES:
+            raise ScenarioError(
+                f"{fwd}: a round trip of {sc[sec_f][key_f] + sc[sec_b][key_b]:g} s is {samples:.3g} "
+                f"samples at dt {simulation['dt']:g} s, more than the {MAX_DELAY_SAMPLES} a run "
+                f"may hold in flight")
     if delay["model"] == "varying":
         if delay["min"] > delay["max"]:
             raise ScenarioError(f"delay.min: must be <= delay.max ({delay['max']:g}), "
@@ -358,18 +412,19 @@ def _cross_checks(sc):
                     f"delay.{name}: the mean delay {delay[name]:g} s must lie within "
                     f"[delay.min, delay.max] = [{delay['min']:g}, {delay['max']:g}] s")
     op = sc["operator"]
-    if op["reference"] == "waypoints":
+    if op["reference"] == "waypoints" and not op["waypoints"]:
+        raise ScenarioError("operator.waypoints: the waypoints reference needs at least one row")
+    if op["waypoints"]:
         wp = op["waypoints"]
-        if not wp:
-            raise ScenarioError("operator.waypoints: the waypoints reference needs at least one row")
         times = [row[0] for row in wp]
         if times[0] < 0:
             raise ScenarioError("operator.waypoints: times must be >= 0")
         if any(b <= a for a, b in zip(times, times[1:])):
             raise ScenarioError("operator.waypoints: times must increase strictly")
     points = _reference_points(json.dumps(op, sort_keys=True), simulation["duration"])
-    _check_reach(sc, "master", points)
-    _check_reach(sc, "slave", points)
+    key = "operator.waypoints" if op["reference"] == "waypoints" else "operator.target"
+    _check_reach(sc, "master", points, key)
+    _check_reach(sc, "slave", points, key)
     for arm_name in ("master", "slave"):
         arm = sc[arm_name]
         inverse_kinematics(arm["l1"], arm["l2"], arm["start"], arm["elbow"])
@@ -395,12 +450,13 @@ def load_scenario(source, controller=None, overrides=None):
         controller runs and the section holds its gains only.
     """
     raw, label = _read_source(source)
+    raw = _plain(raw)
     _gains_to_sub_table(raw)
     if overrides:
         items = overrides.items() if isinstance(overrides, dict) else (
             parse_assignment(s) for s in overrides)
         for dotted, value in items:
-            _apply_override(raw, dotted, value)
+            _apply_override(raw, dotted, _plain(value))
     top = {}
     resolved = {}
     for name, value in raw.items():
@@ -417,7 +473,8 @@ def load_scenario(source, controller=None, overrides=None):
         resolved[key.name] = key.check(top[key.name], key.name) if key.name in top else key.default
     for name, keys in SECTIONS.items():
         resolved[name] = _check_section(name, keys, raw.get(name, {}))
-    resolved["controller"] = _resolve_controller(raw.get("controller"), controller)
+    resolved["controller"], resolved["_controller_tables"] = _resolve_controller(
+        raw.get("controller"), controller)
     _fill_from_other_keys(resolved)
     _cross_checks(resolved)
     resolved["_label"] = label
@@ -450,6 +507,11 @@ def to_toml(scenario):
         lines.append("")
         lines.append(f"[{name}]")
         for key, value in scenario[name].items():
+            lines.append(f"{key} = {_toml_value(value)}")
+    for name, table in scenario.get("_controller_tables", {}).items():
+        lines.append("")
+        lines.append(f"[controller.{name}]  # used when {name} runs (--controller {name})")
+        for key, value in table.items():
             lines.append(f"{key} = {_toml_value(value)}")
     return "\n".join(lines) + "\n"
 

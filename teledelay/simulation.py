@@ -39,6 +39,7 @@ from .controllers.base import MEAS_WIDTH
 from .models.arm import accelerations, base_parameters, end_effector, inverse_kinematics
 from .models.environment import contact_force_xy, make_environment
 from .models.operator import hand_force_xy, make_operator
+from .scenario import sample_count
 
 __all__ = ["TRACE_COLUMNS", "Loop", "Simulator", "build_loop", "run_loop", "simulate", "STATUS"]
 
@@ -221,8 +222,7 @@ def _run(w, mp, ms, sp, ss, fwd, bwd, y, wires, sc, k0, k1, trace, mlog, slog):
         row[14] = sc.ee_m[3]
         row[15] = sc.ee_s[2]
         row[16] = sc.ee_s[3]
-        # 4. the plant over [t_k, t_k+1]
-        integrate_plant(w, t, y, tau_m, tau_s, sc)
+        # the envelope, on the sample just recorded: state at t_k, forces of sample k
         status = 0
         for i in range(8):
             if not math.isfinite(y[i]):
@@ -237,6 +237,8 @@ def _run(w, mp, ms, sp, ss, fwd, bwd, y, wires, sc, k0, k1, trace, mlog, slog):
                     status = 3
         if status != 0:
             return k + 1, status
+        # 4. the plant over [t_k, t_k+1]
+        integrate_plant(w, t, y, tau_m, tau_s, sc)
     return k1, 0
 
 
@@ -286,7 +288,7 @@ def build_loop(scenario):
     """Wire a validated scenario (see :func:`teledelay.scenario.load_scenario`) into a Loop."""
     sim = scenario["simulation"]
     dt = sim["dt"]
-    n_steps = int(round(sim["duration"] / dt))
+    n_steps = sample_count(sim)
     op = scenario["operator"]
     operator = make_operator(op["kh"], op["bh"], op["target"], op["reference"], op["alpha0"],
                              op["onset"], op["rise_time"], op["frequency"], op["waypoints"])

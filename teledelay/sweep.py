@@ -41,7 +41,7 @@ import tomllib
 
 import numpy as np
 
-from .controllers import check_controller_names
+from .controllers import CONTROLLERS, check_controller_names
 from .keys import ScenarioError
 from .scenario import BUILTINS, load_scenario, to_toml
 
@@ -129,6 +129,9 @@ def load_spec(source):
         if (not isinstance(targets, list) or not targets
                 or not all(isinstance(t, str) and "." in t for t in targets)):
             raise _spec_error(f"ties.{name}: expected a list of dotted scenario keys")
+        if _is_scenario_key(name):
+            raise _spec_error(f"ties.{name}: a tie's name must not be a scenario key "
+                              "(it would hide that key)")
         ties[name] = tuple(targets)
     grid = raw.get("grid")
     random = raw.get("random")
@@ -157,6 +160,11 @@ def load_spec(source):
             _parse_range(key, rng)
     spec = SweepSpec(path, base, controllers, description, fixed, grid, random, ties, text,
                      payload)
+    fixed_targets = {t for key in fixed for t in _targets(spec, key)}
+    for key in spec.swept:
+        both = fixed_targets.intersection(_targets(spec, key))
+        if both:
+            raise _spec_error(f"set.{sorted(both)[0]}: also swept (by {key}); fix it or sweep it")
     for key in list(fixed) + spec.swept:
         for target in _targets(spec, key):
             if "." not in target:
@@ -164,6 +172,17 @@ def load_spec(source):
     cases = expand(spec)
     _validate_cases(spec, cases)
     return spec
+
+
+def _is_scenario_key(dotted):
+    from .scenario import SECTIONS
+
+    section, _, key = dotted.partition(".")
+    if section in SECTIONS:
+        return any(k.name == key for k in SECTIONS[section])
+    if section == "controller":
+        return any(spec.key(key.split(".")[-1]) is not None for spec in CONTROLLERS.values())
+    return False
 
 
 def _parse_range(key, rng):
@@ -324,10 +343,15 @@ def read_results(folder):
     """``(columns dict of lists, swept names, spec text)`` of a sweep folder."""
     import pyarrow.parquet as pq
 
+    import pyarrow
+
     path = pathlib.Path(folder) / "results.parquet"
     if not path.exists():
         raise ScenarioError(f"{folder}: no results.parquet here (run teledelay sweep first)")
-    table = pq.read_table(path)
+    try:
+        table = pq.read_table(path)
+    except (pyarrow.ArrowInvalid, OSError) as exc:
+        raise ScenarioError(f"{path}: cannot be read as Parquet ({exc})") from None
     meta = table.schema.metadata or {}
     swept = json.loads(meta.get(b"teledelay.swept", b"[]"))
     return table.to_pydict(), swept, meta.get(b"teledelay.sweep", b"").decode()
@@ -394,6 +418,7 @@ def run_sweep(spec, out_dir, workers=None, scheduler=None, retry_failed=False, s
     if retry_failed:
         previous = {k: v for k, v in previous.items() if v.get("status") != "failed"}
     todo = [c for c in cases if c["id"] not in previous]
+    client = _connect(scheduler) if scheduler else None  # before anything is written
     state.mkdir(parents=True, exist_ok=True)
     if not saved_spec.exists():
         saved_spec.write_text(spec.text)
@@ -406,7 +431,7 @@ def run_sweep(spec, out_dir, workers=None, scheduler=None, retry_failed=False, s
     journal = open(state / JOURNAL, "a")
     last_flush = time.perf_counter()
     try:
-        for row in _execute(spec, todo, workers, scheduler):
+        for row in _execute(spec, todo, workers, client):
             journal.write(json.dumps(row, default=_json_default) + "\n")
             journal.flush()
             os.fsync(journal.fileno())
@@ -437,20 +462,27 @@ def _ordered(rows, cases):
     return [rows[c["id"]] for c in cases if c["id"] in rows]
 
 
-def _execute(spec, todo, workers, scheduler):
+def _connect(address):
+    try:
+        from distributed import Client
+    except ImportError:
+        raise ScenarioError("--scheduler: Dask is not installed (pip install "
+                            "'teledelay[sweep]')") from None
+    try:
+        return Client(address, timeout=10)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise ScenarioError(f"--scheduler: cannot reach {address} ({exc})") from None
+
+
+def _execute(spec, todo, workers, client):
     """Yield the row of every case as it finishes, on local processes or a Dask cluster."""
     if not todo:
+        if client is not None:
+            client.close()
         return
-    if scheduler:
-        try:
-            from distributed import Client, as_completed
-        except ImportError:
-            raise ScenarioError("--scheduler: Dask is not installed (pip install "
-                                "'teledelay[sweep]')") from None
-        try:
-            client = Client(scheduler, timeout=10)
-        except (OSError, TimeoutError) as exc:
-            raise ScenarioError(f"--scheduler: cannot reach {scheduler} ({exc})") from None
+    if client is not None:
+        from distributed import as_completed
+
         try:
             futures = [client.submit(run_sweep_case, spec.payload, case,
                                      key=f"teledelay-{case['id']}", pure=False) for case in todo]

@@ -34,7 +34,9 @@ def plot_sweep(folder, metric="settling_time", keys=None):
     """Draw the maps of the sweep in ``folder``; returns the PNG paths written."""
     folder = pathlib.Path(folder)
     data, swept, _ = read_results(folder)
-    if keys:
+    if keys is not None:
+        if not keys or len(set(keys)) != len(keys) or not all(keys):
+            raise ScenarioError("--keys: give one or two different column names")
         for k in keys:
             if k not in data:
                 raise ScenarioError(f"--keys: \"{k}\" is not a column of the results "
@@ -45,6 +47,10 @@ def plot_sweep(folder, metric="settling_time", keys=None):
                             f"({', '.join(swept)}); choose one or two")
     if metric not in data:
         raise ScenarioError(f"--metric: \"{metric}\" is not a column of the results")
+    for name in [metric] + swept:
+        if any(isinstance(v, str) for v in data[name]):
+            raise ScenarioError(f"--{'metric' if name == metric else 'keys'}: \"{name}\" is not a "
+                                "numeric column")
     controllers = list(dict.fromkeys(data["controller"]))
     outcome = np.array([_outcome(s, st) for s, st in zip(data["status"], data.get("settled",
                         [False] * len(data["status"])))])
@@ -101,7 +107,7 @@ def plot_sweep(folder, metric="settling_time", keys=None):
                 fig.suptitle(f"outcome over {kx} and {ky}")
             else:
                 fig.colorbar(image, ax=axes, shrink=0.8, label=metric)
-                fig.suptitle(f"{metric} (runs that did not settle left blank)")
+                fig.suptitle(f"{metric} (unstable and failed runs left blank)")
             name = "stability-map.png" if kind == "stability" else f"{metric}-map.png"
             fig.savefig(folder / name, dpi=100)
             plt.close(fig)

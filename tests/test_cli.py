@@ -112,3 +112,19 @@ def test_compare_refuses_bad_input_before_writing(tmp_path, capsys, args, needle
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and needle in err
     assert not out.exists()
+
+
+def test_out_below_a_file_and_other_refusals(tmp_path, capsys):
+    f = tmp_path / "afile"
+    f.write_text("x")
+    assert main(["run", "paper-fig3", "--out", str(f / "sub")]) == 2
+    assert main(["compare", "paper-fig3", "--controllers", "adaptive", "--workers", "0",
+                 "--out", str(tmp_path / "c")]) == 2
+    assert main(["reproduce", "--set", "controller.name=fixed", "--out", str(tmp_path / "r")]) == 2
+    bad = tmp_path / "bad.toml"
+    bad.write_bytes(b"\xff\xfe\x00junk")
+    assert main(["run", str(bad), "--out", str(tmp_path / "b")]) == 2
+    assert main(["run", str(tmp_path), "--out", str(tmp_path / "d")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 5 and all(line.startswith("teledelay: error: ") for line in err)
+    assert not any((tmp_path / n).exists() for n in "crbd")

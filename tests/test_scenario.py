@@ -72,8 +72,8 @@ def test_unknown_section_is_refused():
     assert "[delays]" in refused(source={"delays": {"forward": 0.1}})
 
 
-def test_unknown_controller_from_the_command_line():
-    assert "--controller" in refused(controller="smith-plus")
+def test_unknown_controller_asked_for_by_argument():
+    assert refused(controller="smith-plus").startswith('controller: unknown controller "smith-plus"')
 
 
 def test_waypoints_must_increase_and_stay_reachable():
@@ -81,7 +81,7 @@ def test_waypoints_must_increase_and_stay_reachable():
             match="operator.waypoints")
     refused({"operator.reference": "waypoints"}, match="operator.waypoints")
     refused({"operator.reference": "waypoints", "operator.waypoints": [[1.0, 0.9, 0.0]]},
-            match="operator.target")
+            match="operator.waypoints")
     ok = load_scenario("paper-fig3", overrides={"operator.reference": "waypoints",
                                                 "operator.waypoints": [[0, 0, 0], [2, 0.1, 0.05]]})
     assert ok["operator"]["waypoints"][1] == [2.0, 0.1, 0.05]
@@ -166,3 +166,36 @@ def test_gains_in_a_file_are_named_as_written_and_left_aside_for_another_control
     pd = load_scenario(str(path), controller="pd-damping",
                        overrides={"controller.master_damping": 7.0})["controller"]
     assert pd["slave_stiffness"] == 10.0 and pd["master_damping"] == 7.0
+
+
+@pytest.mark.parametrize("overrides, key", [
+    ({"delay.forward": 1e9}, "delay.forward"),
+    ({"controller.assumed_forward": 1e5}, "controller.assumed_forward"),
+    ({"delay.forward": 60.0, "simulation.dt": 1e-5}, "delay.forward"),
+    ({"operator.reference": "waypoints", "operator.waypoints": [[0, 0, 0], [2, 1.0, 0]]},
+     "operator.waypoints"),
+    ({"operator.waypoints": [[0, 0, 0], [2, 0.1, 0], [1, 0.1, 0]]}, "operator.waypoints"),
+    ({"master.l1": 0.001}, "master.l1"),
+])
+def test_more_refusals_name_the_right_key(overrides, key):
+    assert refused(overrides).startswith(key)
+
+
+def test_the_api_takes_numpy_values_and_counts_samples_below_the_duration():
+    import numpy as np
+
+    sc = load_scenario("paper-fig3", overrides={"simulation.substeps": np.int64(2),
+                                                "operator.target": np.array([0.1, 0.0]),
+                                                "delay.forward": np.float64(0.3)})
+    assert sc["simulation"]["substeps"] == 2 and sc["operator"]["target"] == [0.1, 0.0]
+    from teledelay.scenario import sample_count
+
+    assert sample_count({"duration": 0.0015, "dt": 0.001}) == 1
+    assert sample_count({"duration": 20.0, "dt": 0.001}) == 20000
+
+
+def test_other_controllers_tables_survive_the_resolved_file(tmp_path):
+    src = {"controller": {"name": "adaptive", "pd-damping": {"master_damping": 9.0}}}
+    path = tmp_path / "resolved.toml"
+    path.write_text(to_toml(load_scenario(src)))
+    assert load_scenario(str(path), controller="pd-damping")["controller"]["master_damping"] == 9.0

@@ -211,3 +211,34 @@ def test_the_examples_of_the_sweep_docs_are_valid(tmp_path):
                                                   '"arms.mass" = [0.1, 0.3]'), "t.toml"))
     case = expand(spec)[0]
     assert case["overrides"]["master.m2"] == case["overrides"]["slave.m2"] == 0.1
+
+
+@pytest.mark.parametrize("extra, needle", [
+    ('[ties]\n"delay.forward" = ["delay.backward"]', "ties.delay.forward"),
+    ('[set]\n"delay.forward" = 0.2', "set.delay.forward"),
+])
+def test_ties_and_set_cannot_hide_swept_keys(tmp_path, extra, needle):
+    text = ('base = "paper-fig3"\ncontrollers = ["adaptive"]\n' + extra
+            + '\n[grid]\n"delay.both" = [0.1, 0.2]\n')
+    with pytest.raises(ScenarioError, match=needle.replace(".", r"\.")):
+        load_spec(write(tmp_path, text))
+
+
+def test_sweep_refuses_an_unreachable_scheduler_before_writing(tmp_path, capsys):
+    out = tmp_path / "never"
+    path = write(tmp_path, SPEC)
+    for address in ("notanaddress", "tcp://127.0.0.1:1"):
+        assert main(["sweep", str(path), "--out", str(out), "--scheduler", address]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "--scheduler" in err
+        assert not out.exists()
+
+
+def test_plot_sweep_refuses_text_columns_and_broken_files(tmp_path, capsys):
+    out = tmp_path / "maps"
+    run_sweep(load_spec(write(tmp_path, SPEC)), out, workers=1)
+    for args in (["--metric", "controller"], ["--keys", "delay.both,delay.both"], ["--keys", ""]):
+        assert main(["plot-sweep", str(out)] + args) == 2
+    (out / "results.parquet").write_bytes(b"not parquet")
+    assert main(["plot-sweep", str(out)]) == 2
+    assert "cannot be read" in capsys.readouterr().err

@@ -52,9 +52,9 @@ SHARED_KEYS = (
 
 ASSUMED_DELAY_KEYS = (
     Key("assumed_forward", "float", None, "forward delay the controller assumes, s",
-        low=0.0, default_doc="delay.forward"),
+        low=0.0, high=100.0, default_doc="delay.forward"),
     Key("assumed_backward", "float", None, "backward delay the controller assumes, s",
-        low=0.0, default_doc="delay.backward"),
+        low=0.0, high=100.0, default_doc="delay.backward"),
 )
 SHARED_KEYS = SHARED_KEYS + ASSUMED_DELAY_KEYS
 
@@ -140,7 +140,7 @@ def adaptive_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
     f_h = meas[6:8]
     local_adapt(p.local, s.local, qd, meas[4:6])                 # (30), (32), D3
     end_effector_state(p.local, s.local, q, qd, s.chi_m)
-    # environment estimator on the newest packet from the slave  (35)-(37), D9-D10
+    # environment estimator on the newest packet from the slave  (35)-(37), D9
     if rx_step > s.last_rx[0]:
         s.last_rx[0] = rx_step
         Y = s.Y_env

@@ -69,8 +69,8 @@ def make_design(m, b, dt, ks, bs, R=1.0):
     phi, gamma = impedance_discretization(m, b, dt)
     theta_s = np.hstack([ks * np.eye(2), bs * np.eye(2)])
     gamma_rinv = gamma / R
-    theta_gamma = theta_s @ gamma  # eq. (20): Theta_gamma = Theta_s Gamma
-    theta_phi = theta_s @ (phi - gamma_rinv @ theta_s)  # eq. (19)-(20)
+    theta_gamma = theta_s @ gamma  # Theta_gamma = Theta_s Gamma, defined after (19)
+    theta_phi = theta_s @ (phi - gamma_rinv @ theta_s)  # Theta_phi, defined after (19)
     return Design(float(m), float(b), float(R), phi, gamma, np.ascontiguousarray(gamma_rinv),
                   theta_s, np.ascontiguousarray(np.linalg.inv(theta_gamma)),
                   np.ascontiguousarray(theta_phi), float(dt))

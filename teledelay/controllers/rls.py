@@ -13,9 +13,9 @@ covariance of eq. (37); that is this same update on ``vec(Theta_e)`` with the
 regressor ``Y = kron(I_2, chi_s^T)`` and the covariance ``kron(I_2, P_e)``, which the
 update keeps block-diagonal.
 
-The prediction error ``y - Y theta_k`` equals ``Y (theta - theta_k)``, the quantity
-``-J^T z`` of eqs. (28)-(29) (see ``docs/derivation.md``), and the update satisfies
-Properties 2 and 3 of the paper: ``P_{k+1}^-1 = P_k^-1 + Y^T Y`` and
+The prediction error ``y - Y theta_k`` equals ``Y (theta - theta_k)``; it takes the place
+of ``-J^T z`` in (30)-(31), which it equals only for the implicit law (26)-(29) (D3 in
+``docs/derivation.md``). The update satisfies Properties 2 and 3 of the paper: ``P_{k+1}^-1 = P_k^-1 + Y^T Y`` and
 ``Y P_{k+1} Y^T = (I + Y P_k Y^T)^-1 Y P_k Y^T``.
 """
 
