@@ -29,7 +29,7 @@ from .models.environment import MODELS as ENVIRONMENT_MODELS
 from .models.operator import REFERENCES, make_operator, reference_extremes
 
 __all__ = ["SECTIONS", "BUILTINS", "load_scenario", "parse_assignment", "to_toml",
-           "builtin_path", "ScenarioError", "MAX_SAMPLES", "WORKSPACE_MARGIN"]
+           "describe_keys", "sample_count", "ScenarioError", "MAX_SAMPLES", "WORKSPACE_MARGIN"]
 
 MAX_SAMPLES = 5_000_000
 MAX_DELAY = 100.0  # s, one way
@@ -133,15 +133,6 @@ TOP_LEVEL = (
 
 BUILTIN_DIR = pathlib.Path(__file__).resolve().parent / "scenarios"
 BUILTINS = {p.stem: p for p in sorted(BUILTIN_DIR.glob("*.toml"))}
-
-
-def builtin_path(name):
-    return BUILTINS[name]
-
-
-def defaults(controller="adaptive"):
-    """The fully resolved default scenario for ``controller``."""
-    return load_scenario({}, controller=controller)
 
 
 # --------------------------------------------------------------------------- reading

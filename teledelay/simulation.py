@@ -332,7 +332,6 @@ class RawRun:
     n: int
     status: int
     wall_time: float
-    final_state: np.ndarray
 
 
 class Simulator:
@@ -379,7 +378,7 @@ class Simulator:
         n = self.k
         return RawRun(self.trace[:n], self.master_log[:n, :len(self.loop.master.signals)],
                       self.slave_log[:n, :len(self.loop.slave.signals)], n, self.status,
-                      self.wall_time, self.y.copy())
+                      self.wall_time)
 
 
 def run_loop(loop):

@@ -72,10 +72,6 @@ class SweepSpec:
         self.text = text
         self.swept = list(grid) if grid else [k for k in random if k not in ("n", "seed")]
 
-    @property
-    def digest(self):
-        return hashlib.sha1(self.text.encode()).hexdigest()[:16]
-
 
 def _spec_error(msg):
     return ScenarioError(msg)
@@ -362,9 +358,8 @@ def read_results(folder):
 class Progress:
     """One line on stderr: done, failed, unstable, time left."""
 
-    def __init__(self, total, skipped, stream, every=0.5):
+    def __init__(self, total, stream, every=0.5):
         self.total = total
-        self.skipped = skipped
         self.done = self.failed = self.unstable = 0
         self.start = time.perf_counter()
         self.stream = stream
@@ -427,7 +422,7 @@ def run_sweep(spec, out_dir, workers=None, scheduler=None, retry_failed=False, s
     stream.write(f"sweep: {len(cases)} runs, {len(previous)} already done (skipping them), "
                  f"{len(todo)} to run\n")
     rows = dict(previous)
-    progress = Progress(len(todo), len(previous), stream)
+    progress = Progress(len(todo), stream)
     journal = open(state / JOURNAL, "a")
     last_flush = time.perf_counter()
     try:

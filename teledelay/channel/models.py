@@ -36,7 +36,7 @@ import numpy as np
 from .delay import delay_samples
 
 __all__ = ["CHANNEL_MODELS", "VARYING_SHAPES", "packet_delays", "gilbert_elliott_losses",
-           "delivery_schedule", "schedule_summary"]
+           "delivery_schedule", "make_schedules"]
 
 CHANNEL_MODELS = ("constant", "varying", "jitter")
 VARYING_SHAPES = ("sine", "walk")
@@ -105,16 +105,6 @@ def delivery_schedule(delays, lost, dt, nominal_steps):
     np.maximum.at(best, arrival[j], j)
     best = np.maximum.accumulate(best)
     return np.where(best >= 0, best, held)
-
-
-def schedule_summary(held, dt):
-    """Mean and largest age of what the receiver holds (s), once something has arrived."""
-    k = np.arange(held.size)
-    got = held >= 0
-    if not np.any(got):
-        return {"mean_age": None, "max_age": None}
-    age = (k[got] - held[got]) * dt
-    return {"mean_age": float(np.mean(age)), "max_age": float(np.max(age))}
 
 
 def make_schedules(delay_section, n, dt):

@@ -19,15 +19,7 @@ CONTROLLERS = {spec.name: spec for spec in (adaptive.SPEC, fixed.SPEC, pd_dampin
                                             position_force.SPEC)}
 
 __all__ = ["CONTROLLERS", "ControllerHalf", "ControllerSpec", "LoopSetup", "half_step",
-           "get_controller", "check_controller_names"]
-
-
-def get_controller(name):
-    """The :class:`ControllerSpec` called ``name`` (KeyError with the known names)."""
-    try:
-        return CONTROLLERS[name]
-    except KeyError:
-        raise KeyError(f"unknown controller \"{name}\" (known: {', '.join(CONTROLLERS)})") from None
+           "check_controller_names"]
 
 
 def check_controller_names(names, where):

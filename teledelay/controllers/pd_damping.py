@@ -39,24 +39,23 @@ from .._jit import kernel
 from ..keys import Key
 from ..models.arm import gravity_torque
 from .base import ControllerHalf, ControllerSpec, register_half
-from .local import end_effector_state
+from .local import (GRAVITY_MODELS, end_effector_state, gravity_compensated_torque,
+                    gravity_parameters, make_kinematics)
 
 __all__ = ["SPEC", "gain_condition"]
 
 SPACES = ("task", "joint")
-GRAVITY = ("exact", "model")
-
 KEYS = (
     Key("master_stiffness", "float", 10.0, "K_m, N/m (task) or N m/rad (joint)", low=0.0),
     Key("slave_stiffness", "float", 10.0, "K_s, N/m (task) or N m/rad (joint)", low=0.0),
     Key("master_damping", "float", 6.0, "B_m, N s/m (task) or N m s/rad (joint)", low=0.0),
     Key("slave_damping", "float", 6.0, "B_s, N s/m (task) or N m s/rad (joint)", low=0.0),
     Key("space", "str", "task", "where the coupling acts", choices=SPACES),
-    Key("gravity", "str", "exact", "parameters of the gravity compensation", choices=GRAVITY),
+    Key("gravity", "str", "exact", "parameters of the gravity compensation", choices=GRAVITY_MODELS),
 )
 
-PDDampingParams = namedtuple("PDDampingParams", ["local", "theta_g", "stiffness", "damping", "joint",
-                                        "sign"])
+PDDampingParams = namedtuple("PDDampingParams", ["local", "theta_g", "stiffness", "damping",
+                                                 "joint", "sign"])
 PDDampingState = namedtuple("PDDampingState", ["local", "chi", "grav", "e", "f"])
 
 # the coupling half is the same law on both sides; ``sign`` gives the trace convention:
@@ -68,9 +67,9 @@ def pd_damping_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
     q = meas[0:2]
     qd = meas[2:4]
     end_effector_state(p.local, s.local, q, qd, s.chi)
-    gravity_torque(p.theta_g, q, s.grav)
     J = s.local.J
     if p.joint == 1:
+        gravity_torque(p.theta_g, q, s.grav)
         # tau = g - K (q - q_other,delayed) - B qd
         for i in range(2):
             s.e[i] = p.stiffness * (q[i] - rx[i]) + p.damping * qd[i]
@@ -85,8 +84,8 @@ def pd_damping_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
         # f = K (x - x_other,delayed) + B xd;  tau = g - J^T f
         for i in range(2):
             s.f[i] = p.stiffness * (s.chi[i] - rx[i]) + p.damping * s.chi[2 + i]
-        for i in range(2):
-            tau[i] = s.grav[i] - (J[0, i] * s.f[0] + J[1, i] * s.f[1])
+            s.e[i] = -s.f[i]
+        gravity_compensated_torque(p.theta_g, J, q, s.e, s.grav, tau)
         tx[0] = s.chi[0]
         tx[1] = s.chi[1]
     # the force the controller applies on the end effector is -f
@@ -120,17 +119,12 @@ def check(setup):
 
 
 def _half(side, setup, arm, sign):
-    from .local import make_local
-
     g = setup.gains
     joint = g["space"] == "joint"
-    lp, ls = make_local(arm["l1"], arm["l2"], arm["x0"], 0.0, arm["theta_model"], 1.0,
-                        adapt=False, dt=setup.dt)
-    theta_g = np.array(arm["theta_true"] if g["gravity"] == "exact" else arm["theta_model"],
-                       dtype=np.float64)
-    prefix = "master" if side == "master" else "slave"
-    params = PDDampingParams(lp, theta_g, float(g[f"{prefix}_stiffness"]), float(g[f"{prefix}_damping"]),
-                    int(joint), float(sign))
+    lp, ls = make_kinematics(arm, setup.dt)
+    params = PDDampingParams(lp, gravity_parameters(arm, g["gravity"]),
+                             float(g[f"{side}_stiffness"]), float(g[f"{side}_damping"]),
+                             int(joint), float(sign))
     state = PDDampingState(ls, np.zeros(4), np.zeros(2), np.zeros(2), np.zeros(2))
     rest = np.array(arm["q0"]) if joint else np.zeros(2)
     return ControllerHalf(side, params, state, tx_width=2, rest_packet=rest)
