@@ -94,13 +94,11 @@ def felt_impedance(trace, samples):
 
 def _reference_moves(scenario, times, by):
     """Whether the hand reference spans more than ``by`` (m, along x) over ``times``."""
-    from .models.operator import hand_reference_xy, make_operator
+    from .models.operator import hand_reference_xy, operator_from_section
 
     if times.size == 0:
         return False
-    op = scenario["operator"]
-    model = make_operator(op["kh"], op["bh"], op["target"], op["reference"], op["alpha0"],
-                          op["onset"], op["rise_time"], op["frequency"], op["waypoints"])
+    model = operator_from_section(scenario["operator"])
     xs = np.array([hand_reference_xy(model, float(tk))[0] for tk in times[:: max(1, times.size // 2000)]])
     return bool(np.ptp(xs) > by)
 

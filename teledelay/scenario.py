@@ -26,7 +26,7 @@ from .keys import Key, ScenarioError
 from .models.arm import inverse_kinematics
 from .channel.models import CHANNEL_MODELS, VARYING_SHAPES
 from .models.environment import MODELS as ENVIRONMENT_MODELS
-from .models.operator import REFERENCES, make_operator, reference_extremes
+from .models.operator import REFERENCES, operator_from_section, reference_extremes
 
 __all__ = ["SECTIONS", "BUILTINS", "load_scenario", "parse_assignment", "to_toml",
            "describe_keys", "sample_count", "ScenarioError", "MAX_SAMPLES", "WORKSPACE_MARGIN"]
@@ -363,9 +363,7 @@ def sample_count(simulation):
 @functools.lru_cache(maxsize=256)
 def _reference_points(operator_json, duration):
     """Every hand position the reference asks for (cached: sweeps validate many runs)."""
-    op = json.loads(operator_json)
-    operator = make_operator(op["kh"], op["bh"], op["target"], op["reference"], op["alpha0"],
-                             op["onset"], op["rise_time"], op["frequency"], op["waypoints"])
+    operator = operator_from_section(json.loads(operator_json))
     return [tuple(p) for p in reference_extremes(operator, duration)]
 
 

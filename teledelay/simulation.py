@@ -38,7 +38,7 @@ from .controllers import CONTROLLERS, LoopSetup, half_step
 from .controllers.base import MEAS_WIDTH
 from .models.arm import accelerations, base_parameters, end_effector, inverse_kinematics
 from .models.environment import contact_force_xy, make_environment
-from .models.operator import hand_force_xy, make_operator
+from .models.operator import hand_force_xy, operator_from_section
 from .scenario import sample_count
 
 __all__ = ["TRACE_COLUMNS", "Loop", "Simulator", "build_loop", "run_loop", "simulate", "STATUS"]
@@ -279,19 +279,13 @@ class Loop:
     y0: np.ndarray
     warnings: list = field(default_factory=list)
 
-    @property
-    def controller(self):
-        return self.scenario["controller"]["name"]
-
 
 def build_loop(scenario):
     """Wire a validated scenario (see :func:`teledelay.scenario.load_scenario`) into a Loop."""
     sim = scenario["simulation"]
     dt = sim["dt"]
     n_steps = sample_count(sim)
-    op = scenario["operator"]
-    operator = make_operator(op["kh"], op["bh"], op["target"], op["reference"], op["alpha0"],
-                             op["onset"], op["rise_time"], op["frequency"], op["waypoints"])
+    operator = operator_from_section(scenario["operator"])
     env = scenario["environment"]
     environment = make_environment(env["model"], env["wall_x"], env["ke"], env["be"])
     scale = scenario["uncertainty"]["mass_scale"]

@@ -35,8 +35,8 @@ import numpy as np
 
 from .._jit import inline_kernel, kernel
 
-__all__ = ["Operator", "REFERENCES", "make_operator", "hand_reference", "hand_reference_xy",
-           "hand_force", "hand_force_xy"]
+__all__ = ["Operator", "REFERENCES", "make_operator", "operator_from_section", "hand_reference",
+           "hand_reference_xy", "hand_force", "hand_force_xy"]
 
 REFERENCES = ("step", "ramp", "smooth", "sine", "waypoints", "none")
 _STEP, _RAMP, _SMOOTH, _SINE, _WAYPOINTS, _NONE = range(len(REFERENCES))
@@ -60,6 +60,13 @@ def make_operator(kh, bh, target, reference="step", alpha0=(0.0, 0.0), onset=0.0
     return Operator(float(kh), float(bh), _pair(alpha0), REFERENCES.index(reference), _pair(target),
                     float(onset), float(rise_time), float(frequency),
                     np.ascontiguousarray(wp))
+
+
+def operator_from_section(section):
+    """The :class:`Operator` of a validated ``[operator]`` scenario section."""
+    op = section
+    return make_operator(op["kh"], op["bh"], op["target"], op["reference"], op["alpha0"],
+                         op["onset"], op["rise_time"], op["frequency"], op["waypoints"])
 
 
 def _pair(v):
