@@ -21,6 +21,10 @@ which name the types of the version that wrote them. Folders of a module's other
 versions that have not been written for :data:`STALE_AFTER_DAYS` days are removed.
 Setting ``NUMBA_DISABLE_JIT=1`` runs the same source as plain Python.
 
+The loop's kernels (:func:`kernel`, :func:`inline_kernel`) allocate nothing and are
+compiled without numba's reference counting, which cost more than their arithmetic
+(:func:`_without_runtime`); the few that allocate are :func:`allocating_kernel`.
+
 The first run that compiles the simulation loop for a controller says so on the
 terminal, with what it compiles and how long it took (:func:`announce_compilation`).
 """
@@ -38,8 +42,8 @@ import time
 import numba
 from numba.core import caching
 
-__all__ = ["kernel", "inline_kernel", "cache_dir", "dependency_stamp", "announce_compilation",
-           "STALE_AFTER_DAYS"]
+__all__ = ["kernel", "inline_kernel", "allocating_kernel", "cache_dir", "dependency_stamp",
+           "announce_compilation", "STALE_AFTER_DAYS"]
 
 _PACKAGE = pathlib.Path(__file__).resolve().parent
 _LAYOUT = "kernels"  # the cache layout of this module; other folders beside it are stale
@@ -200,23 +204,56 @@ if _PackageCacheLocator not in caching.CacheImpl._locator_classes:
     caching.CacheImpl._locator_classes.insert(0, _PackageCacheLocator)
 
 
+def _without_runtime():
+    """numba's options that compile a kernel without its reference-counting runtime.
+
+    numba counts references to every array a compiled function touches: one atomic
+    increment when a function is entered, or an array is taken out of a tuple, and one
+    decrement when it is let go. The loop's kernels take their arrays out of named tuples
+    (the arms, the scratch, the controllers' states) hundreds of times per sample, and
+    these counts cost more than the arithmetic: the plant of the paper's two-link pair
+    took 6.0 us per sample with them and 1.3 us without. A per-sample kernel allocates
+    nothing (every array it uses is owned by the Python objects of the run, alive for
+    the whole call), so it needs no counts. numba's option for this, ``_nrt``, is
+    private: were a release to drop it, the kernels compile with the counting (slower,
+    and ``tests/test_jit_cache.py`` says so) rather than not at all.
+    """
+    from numba.core.cpu import CPUTargetOptions
+
+    return {"_nrt": False} if hasattr(CPUTargetOptions, "_nrt") else {}
+
+
 def kernel(fn):
-    """Compile ``fn`` in nopython mode with an on-disk cache.
+    """Compile ``fn`` in nopython mode with an on-disk cache, for the per-sample loop.
 
     ``error_model="numpy"`` makes a division by zero give ``inf``/``nan`` (which the
-    simulator's divergence check then catches) rather than raise inside the loop.
+    simulator's divergence check then catches) rather than raise inside the loop. A
+    kernel allocates nothing: no ``np.empty``, no array expressions, no slice
+    assignment of one array to another, no ``.copy()`` (see :func:`_without_runtime`);
+    such code fails to compile with "NRT required but not enabled". Kernels that must
+    allocate are :func:`allocating_kernel`.
     """
-    return numba.njit(cache=True, error_model="numpy")(fn)
+    return numba.njit(cache=True, error_model="numpy", **_without_runtime())(fn)
 
 
 def inline_kernel(fn):
     """:func:`kernel`, inlined into its callers at numba's IR level.
 
     For the small functions of the innermost loop (the plant is evaluated sixteen times
-    per control period): inlined, the reference counts of the arrays they are handed
-    cancel out instead of costing an atomic operation per array per call.
+    per control period), where a call would cost more than the function.
     """
-    return numba.njit(cache=True, error_model="numpy", inline="always")(fn)
+    return numba.njit(cache=True, error_model="numpy", inline="always",
+                      **_without_runtime())(fn)
+
+
+def allocating_kernel(fn):
+    """:func:`kernel` with numba's runtime: for the few kernels that allocate arrays
+    (called from Python, or in the loop where their own work dwarfs the reference
+    counts, as BLAS products of a large estimator). The runtime is asked for by name:
+    numba would otherwise give a kernel called from a :func:`kernel` its caller's
+    options, and the allocation would fail to compile."""
+    runtime = {"_nrt": True} if _without_runtime() else {}
+    return numba.njit(cache=True, error_model="numpy", **runtime)(fn)
 
 
 # --------------------------------------------------------------------------- announcing

@@ -193,29 +193,62 @@ def _norm(v):
 
 
 @kernel
+def read_sensors(w, y, sc, f_e, meas_m, meas_s):
+    """Step 1 of a sample, once the plant has been evaluated at ``t_k`` (the hand states
+    and ``f_h`` in ``sc``, the contact force in ``f_e``): each half's joint sensors and
+    force. (The accelerometers are read after the torque update.)"""
+    o = w.plant
+    for i in range(o.qd_m - o.q_m):
+        meas_m.q[i] = y[o.q_m + i]
+        meas_m.qd[i] = y[o.qd_m + i]
+    for i in range(o.qd_s - o.q_s):
+        meas_s.q[i] = y[o.q_s + i]
+        meas_s.qd[i] = y[o.qd_s + i]
+    for i in range(f_e.shape[0]):
+        meas_m.force[i] = sc.f_h[i]
+        meas_s.force[i] = f_e[i]
+
+
+@kernel
+def record_sample(w, y, sc, wires, f_e, t, row):
+    """The trace row of a sample (state at ``t_k``, forces of sample ``k``, laid out as
+    ``w.row``) and the envelope on it: returns the status (0: within the envelope)."""
+    r = w.row
+    row[r.t] = t
+    _put(row, r.xm, sc.x_m)
+    _put(row, r.xs, sc.x_s)
+    _put(row, r.fh, sc.f_h)
+    _put(row, r.fm, wires.f_m)
+    _put(row, r.fs, wires.f_s)
+    _put(row, r.fe, f_e)
+    _put(row, r.vm, sc.xd_m)
+    _put(row, r.vs, sc.xd_s)
+    _put(row, r.qm, wires.meas_m.q)
+    _put(row, r.qs, wires.meas_s.q)
+    for i in range(y.shape[0]):
+        if not math.isfinite(y[i]):
+            return 1
+    if not (_norm(sc.xd_m) <= w.max_speed and _norm(sc.xd_s) <= w.max_speed):
+        return 2
+    for g in w.force_groups:
+        for i in range(f_e.shape[0]):
+            if not abs(row[g + i]) <= w.max_force:
+                return 3
+    return 0
+
+
+@kernel
 def _run(w, mp, ms, sp, ss, fwd, bwd, y, wires, sc, k0, k1, trace, mlog, slog):
     """Run samples ``k0 .. k1-1``; returns ``(next sample, status)``."""
     meas_m, meas_s = wires.meas_m, wires.meas_s
     rx_m, rx_s, tx_m, tx_s = wires.rx_m, wires.rx_s, wires.tx_m, wires.tx_s
     tau_m, tau_s, f_m, f_s = wires.tau_m, wires.tau_s, wires.f_m, wires.f_s
     o = w.plant
-    nm = o.qd_m - o.q_m
-    ns = o.qd_s - o.q_s
-    L = sc.f_h.shape[0]
-    r = w.row
     for k in range(k0, k1):
         t = k * w.dt
         # 1. sensors at t_k (one plant evaluation gives the hand states and forces)
         _derivative(w, t, y, tau_m, tau_s, sc.k1, sc)
-        for i in range(nm):
-            meas_m.q[i] = y[o.q_m + i]
-            meas_m.qd[i] = y[o.qd_m + i]
-        for i in range(ns):
-            meas_s.q[i] = y[o.q_s + i]
-            meas_s.qd[i] = y[o.qd_s + i]
-        for i in range(L):
-            meas_m.force[i] = sc.f_h[i]
-            meas_s.force[i] = sc.f_e[i]
+        read_sensors(w, y, sc, sc.f_e, meas_m, meas_s)
         # 2. what the channel holds for each side
         rx_step_m = channel_receive(bwd, k, rx_m)
         rx_step_s = channel_receive(fwd, k, rx_s)
@@ -224,39 +257,16 @@ def _run(w, mp, ms, sp, ss, fwd, bwd, y, wires, sc, k0, k1, trace, mlog, slog):
         half_step(sp, ss, k, meas_s, rx_s, rx_step_s, tau_s, f_s, tx_s, slog[k])
         channel_send(fwd, k, tx_m)
         channel_send(bwd, k, tx_s)
-        row = trace[k]
-        row[r.t] = t
-        _put(row, r.xm, sc.x_m)
-        _put(row, r.xs, sc.x_s)
-        _put(row, r.fh, sc.f_h)
-        _put(row, r.fm, f_m)
-        _put(row, r.fs, f_s)
-        _put(row, r.fe, sc.f_e)
-        _put(row, r.vm, sc.xd_m)
-        _put(row, r.vs, sc.xd_s)
-        _put(row, r.qm, meas_m.q)
-        _put(row, r.qs, meas_s.q)
-        # the envelope, on the sample just recorded: state at t_k, forces of sample k
-        status = 0
-        for i in range(y.shape[0]):
-            if not math.isfinite(y[i]):
-                status = 1
-        if status == 0:
-            if not (_norm(sc.xd_m) <= w.max_speed and _norm(sc.xd_s) <= w.max_speed):
-                status = 2
-        if status == 0:
-            for g in w.force_groups:
-                for i in range(L):
-                    if not abs(row[g + i]) <= w.max_force:
-                        status = 3
+        # the record, and the envelope on it
+        status = record_sample(w, y, sc, wires, sc.f_e, t, trace[k])
         if status != 0:
             return k + 1, status
         # accelerometers, read right after the torque update: qdd(t_k+) under tau_k, at
         # the state and forces of the sensors above
         _accelerations(w, y, tau_m, tau_s, sc.k2, sc)
-        for i in range(nm):
+        for i in range(o.qd_m - o.q_m):
             meas_m.qdd[i] = sc.k2[o.qd_m + i]
-        for i in range(ns):
+        for i in range(o.qd_s - o.q_s):
             meas_s.qdd[i] = sc.k2[o.qd_s + i]
         # 4. the plant over [t_k, t_k+1]
         integrate_plant(w, t, y, tau_m, tau_s, sc)
@@ -272,8 +282,8 @@ def _oldest(held, nominal):
 
 
 def _plant_parameters(arm):
-    """The plant's true parameters: a tuple of floats for the closed-form two-link arm
-    (read without reference counting), the array of ten per body for a chain."""
+    """The plant's true parameters: a tuple of floats for the closed-form two-link arm,
+    the array of ten per body for a chain."""
     if arm.kind == "two-link":
         return tuple(float(v) for v in arm.theta_true)
     return np.ascontiguousarray(arm.theta_true, dtype=np.float64)

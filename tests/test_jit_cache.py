@@ -161,3 +161,52 @@ def test_the_loop_argument_types_are_the_same_in_every_process():
     exec(_TYPES_OF_THE_LOOP.replace("sys.stdout.buffer.write(serialize.dumps(types))", ""),
          here)
     assert pickle.loads(written) == here["types"]
+
+
+def _native_body(dispatcher):
+    """The LLVM IR of the compiled function itself (not its Python wrapper)."""
+    import re
+
+    llvm = next(iter(dispatcher.inspect_llvm().values()))
+    name = re.escape(dispatcher.py_func.__qualname__)
+    start = re.search(rf"define [^\n]*@_ZN[^\n]*{name}[^\n]*\{{", llvm)
+    assert start is not None
+    return llvm[start.end():llvm.index("\n}\n", start.end())]
+
+
+def test_the_plant_counts_no_references():
+    """The loop's kernels are compiled without numba's reference counting
+    (``_jit.kernel``): with it the plant took 6.0 us per sample of the paper's two-link
+    pair instead of 1.3 us, its arrays counted in and out of their named tuples at
+    every RK4 stage. Compiled afresh here with the options of ``kernel``, the plant's
+    machine code must call no counting function (it called them 290 times); this fails
+    when the option is undone."""
+    import numba
+
+    from teledelay import simulation
+    from teledelay.scenario import load_scenario
+
+    sim = simulation.Simulator(simulation.build_loop(load_scenario("paper-fig3")))
+    options = {k: v for k, v in simulation._rk4.targetoptions.items()
+               if k not in ("cache", "nopython")}
+    fresh = numba.njit(**options)(simulation._rk4.py_func)  # one RK4 step: four plant evaluations
+    fresh(sim.loop.world, 0.0, sim.y, 2.5e-4, sim.wires.tau_m, sim.wires.tau_s, sim.scratch)
+    body = _native_body(fresh)
+    assert "@NRT_" not in body
+    assert "cos" in body  # the arm's dynamics are inside it
+
+
+def test_a_kernel_that_allocates_says_so():
+    """An allocating kernel called from a kernel keeps the runtime it asked for (numba
+    would otherwise give it its caller's options and refuse the allocation)."""
+    import numpy as np
+
+    @_jit.kernel
+    def outer(x):
+        return inner(x)
+
+    @_jit.allocating_kernel
+    def inner(x):
+        return np.sum(x.copy())
+
+    assert outer(np.arange(4.0)) == 6.0

@@ -38,7 +38,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from .._jit import kernel
+from .._jit import allocating_kernel, inline_kernel, kernel
 
 __all__ = ["AffineWindow", "make_window", "window_fill", "window_slide", "window_apply",
            "rollout", "make_queue", "queue_fill", "queue_push", "queue_pop_to", "queue_length",
@@ -89,6 +89,16 @@ def _compose_into(A2, b2, A1, b1, outA, outb, tmpA, tmpb):
             outA[i, j] = tmpA[i, j]
 
 
+@inline_kernel
+def _store_map(A_out, b_out, pos, A, b):
+    """``A_out[pos] = A``, ``b_out[pos] = b``, element by element (no temporaries)."""
+    n = b.shape[0]
+    for i in range(n):
+        b_out[pos, i] = b[i]
+        for j in range(n):
+            A_out[pos, i, j] = A[i, j]
+
+
 @kernel
 def _fill(w, A, b, count):
     """``count`` copies of ``(A, b)`` in the back part from slot 0; the front empty."""
@@ -98,8 +108,7 @@ def _fill(w, A, b, count):
         for j in range(n):
             w.BA[i, j] = 1.0 if i == j else 0.0
     for k in range(count):
-        w.A[k, :, :] = A
-        w.b[k, :] = b
+        _store_map(w.A, w.b, k, A, b)
         _compose_into(A, b, w.BA, w.Bb, w.BA, w.Bb, w.tmpA, w.tmpb)
     w.ctr[_START] = 0
     w.ctr[_FRONT] = 0
@@ -121,8 +130,7 @@ def _rebuild_front(w):
     count = w.ctr[_BACK]
     start = w.ctr[_START]
     newest = (start + count - 1) % cap
-    w.FA[newest, :, :] = w.A[newest]
-    w.Fb[newest, :] = w.b[newest]
+    _store_map(w.FA, w.Fb, newest, w.A[newest], w.b[newest])
     for off in range(count - 2, -1, -1):
         pos = (start + off) % cap
         nxt = (pos + 1) % cap
@@ -145,8 +153,7 @@ def window_slide(w, A, b):
     pos = w.ctr[0]  # the oldest slot becomes the newest
     w.ctr[0] = (pos + 1) % d
     w.ctr[1] -= 1
-    w.A[pos, :, :] = A
-    w.b[pos, :] = b
+    _store_map(w.A, w.b, pos, A, b)
     _compose_into(A, b, w.BA, w.Bb, w.BA, w.Bb, w.tmpA, w.tmpb)
     w.ctr[2] += 1
 
@@ -225,8 +232,7 @@ def queue_push(w, A, b):
         _queue_pop(w)
         w.ctr[_DROPPED] += 1
     pos = (w.ctr[_START] + w.ctr[_FRONT] + w.ctr[_BACK]) % cap
-    w.A[pos, :, :] = A
-    w.b[pos, :] = b
+    _store_map(w.A, w.b, pos, A, b)
     _compose_into(A, b, w.BA, w.Bb, w.BA, w.Bb, w.tmpA, w.tmpb)
     w.ctr[_BACK] += 1
 
@@ -238,7 +244,7 @@ def queue_pop_to(w, first):
         _queue_pop(w)
 
 
-@kernel
+@allocating_kernel
 def rollout(A, b, x, out):
     """Direct evaluation: apply the maps ``(A[i], b[i])``, ``i = 0, 1, ...``, to ``x``."""
     n = x.size

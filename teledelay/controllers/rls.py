@@ -23,7 +23,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from .._jit import kernel
+from .._jit import allocating_kernel, kernel
 from ..linalg import solve_spd_rows, spd_inverse
 
 __all__ = ["RLS", "make_rls", "rls_update", "rls_prediction_error"]
@@ -103,7 +103,7 @@ def rls_update(est, Y, y):
             P[j, i] = v
 
 
-@kernel
+@allocating_kernel
 def _rls_update_blas(est, Y):
     """The update of :func:`rls_update` with the products in BLAS (after the error)."""
     theta, P, PYt, K, err, S, W = est.theta, est.P, est.PYt, est.K, est.err, est.S, est.work

@@ -36,8 +36,8 @@ from numba.extending import intrinsic
 from .._jit import announce_compilation, kernel
 from ..channel import channel_receive, channel_send
 from ..controllers import half_step
-from ..simulation import (RawRun, _accelerations, _derivative, _make_scratch, _make_wires, _norm,
-                          _put, integrate_plant)
+from ..simulation import (RawRun, _accelerations, _derivative, _make_scratch, _make_wires,
+                          integrate_plant, read_sensors, record_sample)
 
 __all__ = ["run_mujoco_loop"]
 
@@ -107,8 +107,6 @@ def _run_mujoco(w, mp, ms, sp, ss, fwd, bwd, y, wires, sc, k0, k1, trace, mlog, 
     tau_m, tau_s, f_m, f_s = wires.tau_m, wires.tau_s, wires.f_m, wires.f_s
     o = w.plant
     nm = o.qd_m - o.q_m
-    L = sc.f_h.shape[0]
-    r = w.row
     fe = mj.fe
     for k in range(k0, k1):
         t = k * w.dt
@@ -130,15 +128,7 @@ def _run_mujoco(w, mp, ms, sp, ss, fwd, bwd, y, wires, sc, k0, k1, trace, mlog, 
         else:
             fe[0] = math.nan
             fe[1] = math.nan
-        for i in range(nm):
-            meas_m.q[i] = y[o.q_m + i]
-            meas_m.qd[i] = y[o.qd_m + i]
-        for i in range(2):
-            meas_s.q[i] = y[o.q_s + i]
-            meas_s.qd[i] = y[o.qd_s + i]
-        for i in range(L):
-            meas_m.force[i] = sc.f_h[i]
-            meas_s.force[i] = fe[i]
+        read_sensors(w, y, sc, fe, meas_m, meas_s)
         # 2. the channels
         rx_step_m = channel_receive(bwd, k, rx_m)
         rx_step_s = channel_receive(fwd, k, rx_s)
@@ -147,30 +137,7 @@ def _run_mujoco(w, mp, ms, sp, ss, fwd, bwd, y, wires, sc, k0, k1, trace, mlog, 
         half_step(sp, ss, k, meas_s, rx_s, rx_step_s, tau_s, f_s, tx_s, slog[k])
         channel_send(fwd, k, tx_m)
         channel_send(bwd, k, tx_s)
-        row = trace[k]
-        row[r.t] = t
-        _put(row, r.xm, sc.x_m)
-        _put(row, r.xs, sc.x_s)
-        _put(row, r.fh, sc.f_h)
-        _put(row, r.fm, f_m)
-        _put(row, r.fs, f_s)
-        _put(row, r.fe, fe)
-        _put(row, r.vm, sc.xd_m)
-        _put(row, r.vs, sc.xd_s)
-        _put(row, r.qm, meas_m.q)
-        _put(row, r.qs, meas_s.q)
-        status = 0
-        for i in range(y.shape[0]):
-            if not math.isfinite(y[i]):
-                status = 1
-        if status == 0:
-            if not (_norm(sc.xd_m) <= w.max_speed and _norm(sc.xd_s) <= w.max_speed):
-                status = 2
-        if status == 0:
-            for g in w.force_groups:
-                for i in range(L):
-                    if not abs(row[g + i]) <= w.max_force:
-                        status = 3
+        status = record_sample(w, y, sc, wires, fe, t, trace[k])
         if status != 0:
             return k + 1, status
         # accelerometers at t_k+ under the new torques

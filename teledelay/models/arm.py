@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 
-from .._jit import inline_kernel, kernel
+from .._jit import allocating_kernel, inline_kernel, kernel
 
 __all__ = [
     "TwoLinkArm",
@@ -57,7 +57,7 @@ GRAVITY = 9.81  # m/s^2, along -y
 N_PARAMETERS = 5
 
 
-@kernel
+@allocating_kernel
 def base_parameters(m1, m2, l1, l2, g):
     """The five base parameters ``theta`` of eq. (59) (see the module docstring)."""
     theta = np.empty(N_PARAMETERS)

@@ -61,13 +61,11 @@ for every chain (the sizes are run-time values) as long as the arrays handed to 
 C-contiguous float64 (int64 for ``columns``); another layout compiles a new
 specialisation. A workspace belongs to one caller at a time: every call overwrites it.
 
-The kernels are :func:`~teledelay._jit.inline_kernel`: a compiled caller inlines them,
-and numba then prunes the reference counting of the two dozen arrays of ``model`` and
-``work`` (the same code called through a non-inlined boundary costs about 0.4 us more
-per call on a Panda, more than the inverse dynamics itself). The exception is
-:func:`chain_forward_dynamics`, whose inlined body is too long for numba's pruning: it
-keeps about 30 incref/decref pairs per call, some 0.15 us. Called from Python the kernels
-are ordinary compiled functions, one compilation each for every chain.
+The kernels are :func:`~teledelay._jit.inline_kernel`: a compiled caller inlines them.
+Like every kernel of the loop they are compiled without numba's reference counting
+(:mod:`teledelay._jit`), which cost more than the dynamics when the two dozen arrays of
+``model`` and ``work`` were counted at every call. Called from Python the kernels are
+ordinary compiled functions, one compilation each for every chain.
 """
 
 from collections import namedtuple

@@ -64,7 +64,7 @@ def make_operator(kh, bh, target, reference="step", alpha0=None, onset=0.0,
         raise ValueError(f"alpha0 has {len(alpha0)} entries for a task of {l}")
     wp = np.zeros((1, 1 + l)) if waypoints is None or len(waypoints) == 0 else np.asarray(
         waypoints, dtype=np.float64).reshape(-1, 1 + l)
-    # vectors as tuples of floats: no reference counting where the plant reads them
+    # vectors as tuples of floats (read at every RK4 stage), the waypoints as an array
     return Operator(float(kh), float(bh), alpha0, REFERENCES.index(reference), target,
                     float(onset), float(rise_time), float(frequency), np.ascontiguousarray(wp))
 
