@@ -273,6 +273,14 @@ def _cmd_station(args):
         spin = _live_seconds(args.spin, "--spin", low=-1.0)
         if not 0.0 <= spin <= 0.01:
             raise ScenarioError(f"--spin: must be between 0 and 0.01 s, got {args.spin!r}")
+    device = None
+    if args.device is not None:
+        from .devices import device_factory
+
+        try:
+            device = device_factory(args.device)
+        except ValueError as exc:
+            raise ScenarioError(f"--device: {exc}") from None
     scenario = load_scenario(args.scenario, controller=args.controller, overrides=args.set)
     watchdog = _live_watchdog(args, scenario)
     out = _check_out(_given(args.out) or pathlib.Path("runs") / (
@@ -284,10 +292,14 @@ def _cmd_station(args):
         station = Station(args.side, scenario, listen, peer, watchdog=watchdog,
                           sync_timeout=sync_timeout, spin=spin, fault_at=args.fault_at,
                           stop=stop, announce=lambda line: print(line, flush=True),
-                          realtime=args.realtime)
+                          realtime=args.realtime, device=device)
     except OSError as exc:
         raise ScenarioError(f"--listen: cannot use {args.listen} "
                             f"({exc.strerror or exc})") from None
+    except ValueError as exc:  # the device the factory made does not fit the scenario
+        if device is None:
+            raise
+        raise ScenarioError(f"--device: {exc}") from None
     try:
         code = station.run()
     finally:  # whatever happens, what was recorded is kept
@@ -501,6 +513,9 @@ def build_parser():
     p.add_argument("--spin", metavar="SECONDS", help="busy wait before each sample (default 3e-4)")
     p.add_argument("--realtime", action="store_true",
                    help="run the loop under SCHED_FIFO where the system allows it")
+    p.add_argument("--device", metavar="MODULE:CALLABLE",
+                   help="the arm to drive: a factory (loop, side) -> teledelay.devices.Device "
+                        "(default: the scenario's simulated arm; docs/devices.md)")
     p.add_argument("--fault-at", type=int, help=argparse.SUPPRESS)  # test hook: NaN force
     p.set_defaults(func=_cmd_station)
     p = sub.add_parser("live", help="both stations as processes on loopback, in real time")

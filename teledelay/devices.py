@@ -32,7 +32,8 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-__all__ = ["Device", "DeviceState", "DeviceLimits", "SimulatedArm", "make_device"]
+__all__ = ["Device", "DeviceState", "DeviceLimits", "SimulatedArm", "make_device",
+           "device_factory"]
 
 
 class DeviceState(NamedTuple):
@@ -256,3 +257,57 @@ def make_device(loop, side):
 
         return MujocoArm.from_loop(loop)
     return SimulatedArm(loop, side)
+
+
+def device_factory(spec):
+    """The factory ``MODULE:CALLABLE`` names (``teledelay station --device``).
+
+    The callable is called as ``factory(loop, side)`` with the wired
+    :class:`~teledelay.simulation.Loop` and ``"master"`` or ``"slave"``, and must return
+    a :class:`Device`. A :class:`Device` subclass whose constructor takes
+    ``(loop, side)`` is such a callable (:class:`SimulatedArm` is one:
+    ``teledelay.devices:SimulatedArm``). Raises ValueError, naming what is wrong, when
+    the module cannot be imported or has no such callable.
+    """
+    import importlib
+
+    module, sep, name = str(spec).partition(":")
+    if not sep or not module or not name:
+        raise ValueError(f"{spec!r} is not MODULE:CALLABLE (e.g. mylab.devices:Phantom)")
+    try:
+        found = importlib.import_module(module)
+    except Exception as exc:  # an adapter's own import error is the user's to see
+        raise ValueError(f"cannot import {module!r} ({type(exc).__name__}: {exc})") from None
+    factory = found
+    for part in name.split("."):
+        factory = getattr(factory, part, None)
+        if factory is None:
+            raise ValueError(f"module {module!r} has no {name!r}")
+    if not callable(factory):
+        raise ValueError(f"{spec!r} is not callable")
+    return factory
+
+
+def open_device(device, loop, side):
+    """A :class:`Device` for ``side``: ``device`` itself when it is one, the result of
+    ``device(loop, side)`` when it is a factory, else the scenario's own
+    (:func:`make_device`). Raises ValueError when a factory fails or gives something
+    else, or a device whose joints or task dimension are not the scenario's arm's."""
+    if device is None:
+        device = make_device(loop, side)
+    elif not isinstance(device, Device):
+        try:
+            made = device(loop, side)
+        except Exception as exc:  # a device not connected, a wrong argument: said in one line
+            raise ValueError(f"{getattr(device, '__qualname__', device)!r} could not open "
+                             f"the {side} device ({type(exc).__name__}: {exc})") from None
+        if not isinstance(made, Device):
+            raise ValueError(f"{getattr(device, '__qualname__', device)!r} returned a "
+                             f"{type(made).__name__}, not a teledelay.devices.Device")
+        device = made
+    arm = loop.setup.master if side == "master" else loop.setup.slave
+    if (device.n_joints, device.task_dim) != (arm.n, loop.setup.l):
+        raise ValueError(f"the device has {device.n_joints} joints and task dimension "
+                         f"{device.task_dim}; the scenario's {side} arm {arm.n} and "
+                         f"{loop.setup.l}")
+    return device

@@ -82,7 +82,7 @@ METRIC_NAMES = (
     "rms_impedance_error_master", "rms_impedance_error_slave",
     "felt_stiffness", "felt_damping", "felt_fit_r2", "transparency_error",
     "environment_stiffness", "environment_damping", "settled", "settling_time",
-    "saturated_samples_master", "saturated_samples_slave",
+    "saturated_samples_master", "saturated_samples_slave", "predictor_dropped_maps",
     "wall_time", "real_time_factor", "warnings",
 )
 

@@ -499,10 +499,15 @@ def simulate(scenario, controller=None, overrides=None):
                               loop.setup.channel_backward_steps, stable, STATUS[raw.status])
     metrics["saturated_samples_master"] = loop.master.saturated_samples
     metrics["saturated_samples_slave"] = loop.slave.saturated_samples
+    metrics["predictor_dropped_maps"] = loop.master.dropped_predictor_maps
     metrics["wall_time"] = raw.wall_time
     metrics["real_time_factor"] = (raw.n * loop.setup.dt / raw.wall_time
                                    if raw.wall_time > 0 else None)
     notes = list(loop.warnings)
+    if metrics["predictor_dropped_maps"]:
+        notes.append(f"the predictor's queue dropped {metrics['predictor_dropped_maps']} maps: "
+                     f"no newer packet came for longer than its capacity, so the prediction "
+                     f"started later than the held packet's stamp")
     if not stable:
         notes.append(f"the run went unstable at t = {raw.n * loop.setup.dt:.3f} s "
                      f"({STATUS[raw.status]}); stopped early, {raw.n} samples kept")

@@ -148,6 +148,71 @@ def test_a_station_drives_the_device_it_is_given_and_checks_its_shape():
         Station("slave", sc, ("127.0.0.1", 0), ("127.0.0.1", 9), device=wrong)
 
 
+_ADAPTER = """
+from teledelay.devices import SimulatedArm
+
+
+class Marked(SimulatedArm):
+    def close(self):
+        super().close()
+        open("closed-" + self.side, "w").write("closed")
+
+
+def marked(loop, side):
+    return Marked(loop, side)
+
+
+def wrong_shape(loop, side):
+    arm = SimulatedArm(loop, side)
+    arm.n_joints = 3
+    return arm
+
+
+def not_a_device(loop, side):
+    return object()
+
+
+def unplugged(loop, side):
+    raise OSError("no device on /dev/ttyUSB0")
+"""
+
+
+def _station(tmp_path, *args, timeout=TIMEOUT):
+    from teledelay.live.loopback import free_ports
+
+    listen, peer = free_ports(2)
+    return subprocess.run([sys.executable, "-m", "teledelay.cli", "station", "master",
+                           "paper-fig3", "--listen", f"127.0.0.1:{listen}", "--peer",
+                           f"127.0.0.1:{peer}", "--out", str(tmp_path / "out"), *args],
+                          capture_output=True, text=True, timeout=timeout, cwd=tmp_path)
+
+
+def test_the_command_line_station_drives_the_device_a_factory_makes(tmp_path):
+    (tmp_path / "lab_devices.py").write_text(_ADAPTER)
+    proc = _station(tmp_path, "--device", "lab_devices:marked", "--sync-timeout", "0.3",
+                    "--set", "simulation.duration=0.3")
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "closed-master").read_text() == "closed"  # its device, closed at the end
+    assert json.loads((tmp_path / "out" / "loop.json").read_text())["master"]["samples"] == 300
+
+
+@pytest.mark.parametrize("spec, says", [
+    ("lab_devices:wrong_shape", "3 joints"),
+    ("lab_devices:not_a_device", "not a teledelay.devices.Device"),
+    ("lab_devices:unplugged", "no device on /dev/ttyUSB0"),
+    ("lab_devices:nothing", "has no 'nothing'"),
+    ("no_such_module_here:f", "cannot import 'no_such_module_here'"),
+    ("lab_devices", "MODULE:CALLABLE"),
+])
+def test_a_device_that_cannot_be_had_is_refused_in_one_line(tmp_path, spec, says):
+    (tmp_path / "lab_devices.py").write_text(_ADAPTER)
+    proc = _station(tmp_path, "--device", spec, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].count("--device") == 1 and says in lines[0], lines
+    assert not (tmp_path / "out").exists()
+
+
 # --------------------------------------------------------------------------- live
 
 def _live(tmp_path, *sets):

@@ -43,3 +43,27 @@ def test_use_stamps_is_a_key_of_the_adaptive_controller_only():
     with pytest.raises(teledelay.ScenarioError, match="use_stamps"):
         teledelay.load_scenario("paper-fig3", controller="fixed",
                                 overrides={"controller.use_stamps": True})
+
+
+def test_a_queue_that_fills_counts_what_it_drops_and_a_run_reports_it():
+    """Packets that stop for longer than the stamped queue's capacity (the expected
+    delays plus 1000 samples) make it drop its oldest maps: counted, and in
+    ``metrics.json`` as ``predictor_dropped_maps`` (0 when nothing was dropped)."""
+    over = {"controller.use_stamps": True, "delay.forward": 0.01, "delay.backward": 0.01,
+            "simulation.duration": 0.1}
+    master, slave = teledelay.controller_halves("paper-fig3", overrides=over)
+    q0 = teledelay.TwoLinkArm().inverse_kinematics([-0.1, 0.25])
+    meas = teledelay.Measurements(q=q0, qd=np.zeros(2), qdd=np.zeros(2), force=np.zeros(2),
+                                  received=slave.rest_packet, received_step=-1)
+    capacity = master.state.window.A.shape[0]
+    for _ in range(capacity + 25):  # the rest packet held all along
+        master.step(meas)
+    # the first sample keeps the maps from the held stamp minus the forward delay on
+    # (11 of the 20 it starts with), and every sample pushes one: the queue is full
+    # after capacity - 11 samples and drops one map per sample from then on
+    assert master.dropped_predictor_maps == 11 + 25
+    assert slave.dropped_predictor_maps == 0
+    run = teledelay.simulate("paper-fig3", overrides=over)
+    assert run.metrics["predictor_dropped_maps"] == 0
+    plain = teledelay.simulate("paper-fig3", overrides={"simulation.duration": 0.1})
+    assert plain.metrics["predictor_dropped_maps"] == 0

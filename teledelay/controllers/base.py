@@ -133,6 +133,17 @@ class ControllerHalf:
         saturated = getattr(local, "saturated", None)
         return 0 if saturated is None else int(saturated[0])
 
+    @property
+    def dropped_predictor_maps(self):
+        """How many maps the stamped predictor queue dropped because no newer packet came
+        for longer than its capacity (``controller.use_stamps``; 0 for the fixed window
+        and for controllers without a predictor): the prediction then starts later than
+        the held packet's stamp."""
+        from .predictor import DROPPED
+
+        ctr = getattr(getattr(self.state, "window", None), "ctr", None)
+        return int(ctr[DROPPED]) if ctr is not None and ctr.shape[0] > DROPPED else 0
+
     def decode(self, packet):
         """A packet this half sent or received, as ``{field: array}``.
 

@@ -29,7 +29,8 @@ packet's stamp has moved on (:func:`queue_push`, :func:`queue_pop_to`): every ma
 pushed once and popped once, so the cost stays constant per sample on average. The
 stamps give the age of what was received (the backward delay); the forward delay stays
 the assumed one. A queue that fills (no newer packet for longer than its capacity, the
-expected delays plus 1000 samples) drops its oldest map and counts it (``ctr[4]``): the
+expected delays plus 1000 samples) drops its oldest map and counts it (``ctr[4]``,
+``metrics.json``'s ``predictor_dropped_maps``): the
 prediction then starts later than the packet's stamp; a live station's watchdog has
 tripped long before (``live.watchdog``, 0.1 s).
 """
@@ -59,6 +60,7 @@ tmpA, tmpb : workspace
 # the counters: ctr = [oldest slot, n_front, n_back] of a window, and for a queue also
 # [sample index of the oldest map, maps dropped because the queue was full]
 _START, _FRONT, _BACK, _FIRST, _DROPPED = 0, 1, 2, 3, 4
+DROPPED = _DROPPED  # the queue's counter of dropped maps (ControllerHalf.dropped_predictor_maps)
 
 
 def make_window(d, n=4):

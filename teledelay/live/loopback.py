@@ -182,6 +182,8 @@ def _run_live(args, scenario, out, watchdog, sync_timeout, stream, stop):
     for side in ("master", "slave"):  # the device limits, counted by each station
         alone = json.loads((stations / side / "metrics.json").read_text())
         metrics[f"saturated_samples_{side}"] = int(alone.get(f"saturated_samples_{side}", 0))
+        if side == "master":
+            metrics["predictor_dropped_maps"] = int(alone.get("predictor_dropped_maps", 0))
     metrics["warnings"] = notes
     result = Result(scenario, trace, metrics)
     # the same scenario simulated, for vs_simulation

@@ -135,15 +135,16 @@ class Station:
     announce : optional callable taking one line, said when sample 0 is about to start
     realtime : bool: run the loop under the real-time policy ``SCHED_FIFO`` where the
         system allows it (opt-in: it takes the core from everything else while it runs)
-    device : :class:`teledelay.devices.Device`, optional: the arm to drive (default: the
-        one the scenario names, :func:`teledelay.devices.make_device`); its joints and
-        task dimension must be the scenario's arm's
+    device : :class:`teledelay.devices.Device`, or a factory ``(loop, side) -> Device``,
+        optional: the arm to drive (default: the one the scenario names,
+        :func:`teledelay.devices.make_device`); its joints and task dimension must be the
+        scenario's arm's (ValueError otherwise)
     """
 
     def __init__(self, side, scenario, listen, peer, watchdog=DEFAULT_WATCHDOG,
                  sync_timeout=10.0, spin=3e-4, fault_at=None, stop=None, lead=0.3,
                  announce=None, realtime=False, device=None):
-        from ..devices import make_device
+        from ..devices import open_device
         from ..simulation import build_loop
 
         if side not in ("master", "slave"):
@@ -172,12 +173,8 @@ class Station:
         self.channel = EmulatedChannel(held, other.rest_packet)
         self.arm = loop.setup.master if side == "master" else loop.setup.slave
         self.world = loop.world
-        self.device = device if device is not None else make_device(loop, side)
+        self.device = open_device(device, loop, side)
         self.nj = self.arm.n
-        if (self.device.n_joints, self.device.task_dim) != (self.arm.n, loop.setup.l):
-            raise ValueError(f"the device has {self.device.n_joints} joints and task "
-                             f"dimension {self.device.task_dim}; the scenario's {side} arm "
-                             f"{self.arm.n} and {loop.setup.l}")
         # gravity hold: the controller's own arm model, the half's current parameters
         from ..controllers.local import make_kinematics
 
@@ -529,6 +526,8 @@ class Station:
                "simulated_time": float(n * dt), "watchdog_trips": int(self.trips),
                "tripped_samples": int(self.tripped_samples),
                f"saturated_samples_{self.side}": self.half.saturated_samples}
+        if self.side == "master":
+            out["predictor_dropped_maps"] = self.half.dropped_predictor_maps
         if n == 0:
             return out
         window = max(1, int(round(self.scenario["metrics"]["steady_window"] / dt)))
