@@ -43,7 +43,7 @@ from . import gains
 from .base import ControllerHalf, ControllerSpec, register_half
 from .local import end_effector_state, gravity_compensated_torque, gravity_parameters, make_kinematics, limit_force
 
-__all__ = ["SPEC", "gain_condition", "packet"]
+__all__ = ["SPEC", "gain_condition", "sampling_condition", "packet"]
 
 SPACES = ("task", "joint")
 KEYS = (
@@ -127,12 +127,44 @@ def gain_condition(setup):
     return lhs > rhs, lhs, rhs
 
 
+def sampling_condition(setup, side):
+    """``(holds, rate)`` of the sampled damper of ``side`` at its start pose:
+    ``T lambda_max(M^-1 D) < 2``.
+
+    The damping is computed from the velocity read at ``t_k`` and held over the period
+    ``T``; alone on the arm's inertia ``M`` it maps the velocity over one period as
+    ``v_{k+1} = (I - T M^-1 D) v_k`` (``D = B I`` in joint space, ``B J^T J`` at the end
+    effector), which grows when an eigenvalue of ``T M^-1 D`` exceeds 2. The delay
+    condition is a continuous-time one and does not see this. ``rate`` is
+    ``T lambda_max(M^-1 D)``, with the arm's true inertia at ``q0`` (it varies along the
+    motion: a necessary condition where the run starts, not a guarantee).
+    """
+    from ..models.arm_setup import start_dynamics
+
+    arm = setup.master if side == "master" else setup.slave
+    M, J = start_dynamics(arm)
+    b = float(setup.gains[f"{side}_damping"])
+    D = b * np.eye(arm.n) if setup.gains["space"] == "joint" else b * J.T @ J
+    rate = setup.dt * float(np.max(np.real(np.linalg.eigvals(np.linalg.solve(M, D)))))
+    return rate < 2.0, rate
+
+
 def check(setup):
+    notes = []
     holds, lhs, rhs = gain_condition(setup)
-    if holds:
-        return []
-    return [f"pd-damping gains violate the delay condition 4 B_m B_s > (T_m^2 + T_s^2) K_m K_s "
-            f"({lhs:.3g} <= {rhs:.3g}); stability is not guaranteed"]
+    if not holds:
+        notes.append(f"pd-damping gains violate the delay condition 4 B_m B_s > "
+                     f"(T_m^2 + T_s^2) K_m K_s ({lhs:.3g} <= {rhs:.3g}); stability is not "
+                     f"guaranteed")
+    for side in ("master", "slave"):
+        holds, rate = sampling_condition(setup, side)
+        if not holds:
+            notes.append(f"pd-damping: controller.{side}_damping = "
+                         f"{setup.gains[side + '_damping']:g} is more than a damper sampled "
+                         f"every {setup.dt:g} s can hold on the {side} arm at its start pose "
+                         f"(T lambda_max(M^-1 D) = {rate:.3g} > 2): the loop will go "
+                         f"unstable; lower the damping or simulation.dt")
+    return notes
 
 
 def _half(side, setup, arm, sign):

@@ -14,7 +14,7 @@ import numpy as np
 from . import arm as two_link
 from .arms import arm_dimensions, make_chain_arm, make_two_link
 
-__all__ = ["ArmSetup", "arm_setup"]
+__all__ = ["ArmSetup", "arm_setup", "start_dynamics"]
 
 
 @dataclass
@@ -94,3 +94,23 @@ def _urdf(section, mass_scale, gravity):
     return ArmSetup("urdf", model, n, l, p, robot.full_parameters(), theta_base,
                     mass_scale * theta_base, np.array(section["start"], dtype=np.float64),
                     q0, np.array(section["posture"], dtype=np.float64))
+
+
+def start_dynamics(arm):
+    """``(M, J)``: the true joint-space inertia (n, n) and the end-effector Jacobian
+    (l, n) of an :class:`ArmSetup` at its start pose ``q0``, for checks made before a
+    run (the controllers never see the true parameters)."""
+    q = np.ascontiguousarray(arm.q0, dtype=np.float64)
+    M = np.zeros((arm.n, arm.n))
+    J = np.zeros((arm.l, arm.n))
+    if arm.kind == "two-link":
+        two_link.mass_matrix(np.asarray(arm.theta_true, dtype=np.float64), q, M)
+        two_link.jacobian(arm.l1, arm.l2, q, J)
+    else:
+        from . import chain
+
+        model = arm.model.model
+        work = chain.make_work(model)
+        chain.chain_mass_matrix(model, work, np.ascontiguousarray(arm.theta_true), q, M)
+        chain.chain_jacobian(model, work, q, J)
+    return M, J
