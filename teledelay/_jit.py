@@ -210,9 +210,10 @@ def _without_runtime():
     numba counts references to every array a compiled function touches: one atomic
     increment when a function is entered, or an array is taken out of a tuple, and one
     decrement when it is let go. The loop's kernels take their arrays out of named tuples
-    (the arms, the scratch, the controllers' states) hundreds of times per sample, and
-    these counts cost more than the arithmetic: the plant of the paper's two-link pair
-    took 6.0 us per sample with them and 1.3 us without. A per-sample kernel allocates
+    (the arms, the scratch, the controllers' states) hundreds of times per sample. One
+    RK4 step of the paper's two-link plant called the counting functions over 260 times,
+    and the counts cost more than the arithmetic: the plant took 6.0 us per sample with
+    them and 1.3 us without. A per-sample kernel allocates
     nothing (every array it uses is owned by the Python objects of the run, alive for
     the whole call), so it needs no counts. numba's option for this, ``_nrt``, is
     private: were a release to drop it, the kernels compile with the counting (slower,
@@ -223,17 +224,37 @@ def _without_runtime():
     return {"_nrt": False} if hasattr(CPUTargetOptions, "_nrt") else {}
 
 
+def options(kind="kernel"):
+    """numba's options for a ``kind`` of kernel: ``"kernel"``, ``"inline"`` or
+    ``"allocating"`` (the decorators below; a test compiles uncached copies with them)."""
+    runtime = _without_runtime()
+    if kind == "kernel":
+        return dict(cache=True, error_model="numpy", **runtime)
+    if kind == "inline":
+        return dict(cache=True, error_model="numpy", inline="always", **runtime)
+    if kind == "allocating":
+        # asked for by name: numba would otherwise give a kernel called from a kernel its
+        # caller's options, and the allocation would fail to compile
+        return dict(cache=True, error_model="numpy", **({"_nrt": True} if runtime else {}))
+    raise ValueError(f"kind must be kernel, inline or allocating, not {kind!r}")
+
+
 def kernel(fn):
     """Compile ``fn`` in nopython mode with an on-disk cache, for the per-sample loop.
 
     ``error_model="numpy"`` makes a division by zero give ``inf``/``nan`` (which the
-    simulator's divergence check then catches) rather than raise inside the loop. A
-    kernel allocates nothing: no ``np.empty``, no array expressions, no slice
-    assignment of one array to another, no ``.copy()`` (see :func:`_without_runtime`);
-    such code fails to compile with "NRT required but not enabled". Kernels that must
-    allocate are :func:`allocating_kernel`.
+    simulator's divergence check then catches) rather than raise inside the loop.
+
+    A kernel allocates nothing and returns no array, alone or in a tuple (see
+    :func:`_without_runtime`). It has no ``np.empty``, no array expressions, no slice
+    assignment of one array to another, no ``.copy()`` and no ``np.dot``: such code
+    fails to compile, often with "NRT required but not enabled". An array a kernel
+    returned would come back without a reference of its own: a tuple's view comes back as
+    its whole parent, and a returned argument is freed once too often.
+    ``tests/test_jit_cache.py`` checks every compiled kernel's return type. Kernels that
+    must allocate are :func:`allocating_kernel`.
     """
-    return numba.njit(cache=True, error_model="numpy", **_without_runtime())(fn)
+    return numba.njit(**options("kernel"))(fn)
 
 
 def inline_kernel(fn):
@@ -242,18 +263,14 @@ def inline_kernel(fn):
     For the small functions of the innermost loop (the plant is evaluated sixteen times
     per control period), where a call would cost more than the function.
     """
-    return numba.njit(cache=True, error_model="numpy", inline="always",
-                      **_without_runtime())(fn)
+    return numba.njit(**options("inline"))(fn)
 
 
 def allocating_kernel(fn):
-    """:func:`kernel` with numba's runtime: for the few kernels that allocate arrays
-    (called from Python, or in the loop where their own work dwarfs the reference
-    counts, as BLAS products of a large estimator). The runtime is asked for by name:
-    numba would otherwise give a kernel called from a :func:`kernel` its caller's
-    options, and the allocation would fail to compile."""
-    runtime = {"_nrt": True} if _without_runtime() else {}
-    return numba.njit(cache=True, error_model="numpy", **runtime)(fn)
+    """:func:`kernel` with numba's runtime: for the few kernels that allocate arrays or
+    return them. They are called from Python, or in the loop where their own work dwarfs
+    the reference counts (the BLAS products of a large estimator)."""
+    return numba.njit(**options("allocating"))(fn)
 
 
 # --------------------------------------------------------------------------- announcing

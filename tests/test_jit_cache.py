@@ -5,6 +5,7 @@ import subprocess
 import sys
 import time
 
+import numba
 import pytest
 
 from teledelay import _jit
@@ -178,9 +179,9 @@ def test_the_plant_counts_no_references():
     """The loop's kernels are compiled without numba's reference counting
     (``_jit.kernel``): with it the plant took 6.0 us per sample of the paper's two-link
     pair instead of 1.3 us, its arrays counted in and out of their named tuples at
-    every RK4 stage. Compiled afresh here with the options of ``kernel``, the plant's
-    machine code must call no counting function (it called them 290 times); this fails
-    when the option is undone."""
+    every RK4 stage. Compiled afresh here with the options of ``kernel``, the machine
+    code of one RK4 step must call no counting function (it called them over 260
+    times); this fails when the option is undone."""
     import numba
 
     from teledelay import simulation
@@ -196,17 +197,76 @@ def test_the_plant_counts_no_references():
     assert "cos" in body  # the arm's dynamics are inside it
 
 
+def _uncached(kind, fn):
+    return numba.njit(**{k: v for k, v in _jit.options(kind).items() if k != "cache"})(fn)
+
+
 def test_a_kernel_that_allocates_says_so():
     """An allocating kernel called from a kernel keeps the runtime it asked for (numba
-    would otherwise give it its caller's options and refuse the allocation)."""
+    would otherwise give it its caller's options and refuse the allocation). Compiled
+    uncached: a warm cache would answer for an undone option."""
     import numpy as np
 
-    @_jit.kernel
-    def outer(x):
-        return inner(x)
-
-    @_jit.allocating_kernel
     def inner(x):
         return np.sum(x.copy())
 
+    inner = _uncached("allocating", inner)
+
+    def outer(x):
+        return inner(x)
+
+    outer = _uncached("kernel", outer)
     assert outer(np.arange(4.0)) == 6.0
+    assert _jit.options("allocating")["_nrt"] is True
+    assert _jit.options("kernel")["_nrt"] is False
+
+
+def _array_in(ty):
+    from numba.core import types
+
+    if isinstance(ty, types.Array):
+        return True
+    return isinstance(ty, types.BaseTuple) and any(_array_in(t) for t in ty.types)
+
+
+def test_no_kernel_without_the_runtime_returns_an_array():
+    """A kernel compiled without the runtime must return no array, alone or in a tuple
+    (``_jit.kernel``). Checked on every kernel compiled by runs of every controller,
+    a chain arm, the contact estimator and the stamped predictor, and by stepping the
+    halves from Python."""
+    import importlib
+    import pkgutil
+
+    import numpy as np
+    from numba.core.registry import CPUDispatcher
+
+    import teledelay
+
+    from teledelay.controllers import CONTROLLERS
+
+    for controller in CONTROLLERS:
+        teledelay.simulate("paper-fig3", controller=controller,
+                           overrides={"simulation.duration": 0.01})
+    teledelay.simulate("planar-3link", overrides={"simulation.duration": 0.01})
+    teledelay.simulate("paper-fig3", overrides={"simulation.duration": 0.01,
+                                                "controller.estimator": "contact",
+                                                "controller.use_stamps": True})
+    master, slave = teledelay.controller_halves("paper-fig3")
+    q0 = teledelay.TwoLinkArm().inverse_kinematics([-0.1, 0.25])
+    master.step(teledelay.Measurements(q=q0, qd=np.zeros(2), qdd=np.zeros(2),
+                                       force=np.zeros(2), received=slave.rest_packet,
+                                       received_step=-1))
+    checked = 0
+    for info in pkgutil.walk_packages(teledelay.__path__, "teledelay."):
+        try:
+            module = importlib.import_module(info.name)
+        except ImportError:  # an optional extra that is not installed
+            continue
+        for obj in vars(module).values():
+            if not isinstance(obj, CPUDispatcher) or obj.targetoptions.get("_nrt") is not False:
+                continue
+            for signature in obj.nopython_signatures:
+                checked += 1
+                assert not _array_in(signature.return_type), (obj.py_func.__qualname__,
+                                                              signature)
+    assert checked > 50
