@@ -270,3 +270,32 @@ def test_no_kernel_without_the_runtime_returns_an_array():
                 assert not _array_in(signature.return_type), (obj.py_func.__qualname__,
                                                               signature)
     assert checked > 50
+
+
+def test_every_kernel_of_the_package_runs_without_the_runtime_but_the_allocating_ones():
+    """One decorator per kind (``_jit``): a kernel compiled some other way (a bare
+    ``numba.njit`` in a new module) would count references again in the loop. The
+    allocating kernels are named here, so a new one is a decision, not an accident."""
+    import importlib
+    import pkgutil
+
+    from numba.core.registry import CPUDispatcher
+
+    import teledelay
+
+    allocating, counted = set(), 0
+    for info in pkgutil.walk_packages(teledelay.__path__, "teledelay."):
+        try:
+            module = importlib.import_module(info.name)
+        except ImportError:  # an optional extra that is not installed
+            continue
+        for obj in vars(module).values():
+            if not isinstance(obj, CPUDispatcher) or obj.py_func.__module__ != info.name:
+                continue
+            counted += 1
+            if obj.targetoptions.get("_nrt") is not False:
+                allocating.add(f"{info.name}.{obj.py_func.__name__}")
+    assert allocating == {"teledelay.controllers.predictor.rollout",
+                          "teledelay.controllers.rls._rls_update_blas",
+                          "teledelay.models.arm.base_parameters"}
+    assert counted > 100
