@@ -296,14 +296,15 @@ def open_device(device, loop, side):
     if device is None:
         device = make_device(loop, side)
     elif not isinstance(device, Device):
+        name = getattr(device, "__qualname__", device)
         try:
             made = device(loop, side)
         except Exception as exc:  # a device not connected, a wrong argument: said in one line
-            raise ValueError(f"{getattr(device, '__qualname__', device)!r} could not open "
-                             f"the {side} device ({type(exc).__name__}: {exc})") from None
+            raise ValueError(f"{name!r} could not open the {side} device "
+                             f"({type(exc).__name__}: {exc})") from None
         if not isinstance(made, Device):
-            raise ValueError(f"{getattr(device, '__qualname__', device)!r} returned a "
-                             f"{type(made).__name__}, not a teledelay.devices.Device")
+            raise ValueError(f"{name!r} returned a {type(made).__name__}, not a "
+                             f"teledelay.devices.Device")
         device = made
     arm = loop.setup.master if side == "master" else loop.setup.slave
     if (device.n_joints, device.task_dim) != (arm.n, loop.setup.l):

@@ -229,72 +229,82 @@ def _array_in(ty):
     return isinstance(ty, types.BaseTuple) and any(_array_in(t) for t in ty.types)
 
 
-def test_no_kernel_without_the_runtime_returns_an_array():
-    """A kernel compiled without the runtime must return no array, alone or in a tuple
-    (``_jit.kernel``). Checked on every kernel compiled by runs of every controller,
-    a chain arm, the contact estimator and the stamped predictor, and by stepping the
-    halves from Python."""
+def _package_kernels():
+    """``(module, dispatcher)`` for every compiled kernel a module of the package holds,
+    its own and those it imports (modules of an optional extra that is not installed
+    are skipped)."""
     import importlib
     import pkgutil
 
-    import numpy as np
     from numba.core.registry import CPUDispatcher
 
     import teledelay
 
-    from teledelay.controllers import CONTROLLERS
-
-    for controller in CONTROLLERS:
-        teledelay.simulate("paper-fig3", controller=controller,
-                           overrides={"simulation.duration": 0.01})
-    teledelay.simulate("planar-3link", overrides={"simulation.duration": 0.01})
-    teledelay.simulate("paper-fig3", overrides={"simulation.duration": 0.01,
-                                                "controller.estimator": "contact",
-                                                "controller.use_stamps": True})
-    master, slave = teledelay.controller_halves("paper-fig3")
-    q0 = teledelay.TwoLinkArm().inverse_kinematics([-0.1, 0.25])
-    master.step(teledelay.Measurements(q=q0, qd=np.zeros(2), qdd=np.zeros(2),
-                                       force=np.zeros(2), received=slave.rest_packet,
-                                       received_step=-1))
-    checked = 0
     for info in pkgutil.walk_packages(teledelay.__path__, "teledelay."):
         try:
             module = importlib.import_module(info.name)
-        except ImportError:  # an optional extra that is not installed
+        except ImportError:
             continue
         for obj in vars(module).values():
-            if not isinstance(obj, CPUDispatcher) or obj.targetoptions.get("_nrt") is not False:
-                continue
-            for signature in obj.nopython_signatures:
-                checked += 1
-                assert not _array_in(signature.return_type), (obj.py_func.__qualname__,
-                                                              signature)
-    assert checked > 50
+            if isinstance(obj, CPUDispatcher):
+                yield info.name, obj
+
+
+_RETURN_TYPES = """
+import json, sys
+import numpy as np
+sys.path.insert(0, sys.argv[1])
+from test_jit_cache import _array_in, _package_kernels
+import teledelay
+from teledelay.controllers import CONTROLLERS
+
+for controller in CONTROLLERS:
+    teledelay.simulate("paper-fig3", controller=controller,
+                       overrides={"simulation.duration": 0.01})
+teledelay.simulate("planar-3link", overrides={"simulation.duration": 0.01})
+teledelay.simulate("paper-fig3", overrides={"simulation.duration": 0.01,
+                                            "controller.estimator": "contact",
+                                            "controller.use_stamps": True})
+master, slave = teledelay.controller_halves("paper-fig3")
+q0 = teledelay.TwoLinkArm().inverse_kinematics([-0.1, 0.25])
+master.step(teledelay.Measurements(q=q0, qd=np.zeros(2), qdd=np.zeros(2),
+                                   force=np.zeros(2), received=slave.rest_packet,
+                                   received_step=-1))
+found = [(obj.py_func.__qualname__, str(signature), _array_in(signature.return_type))
+         for _, obj in _package_kernels() if obj.targetoptions.get("_nrt") is False
+         for signature in obj.nopython_signatures]
+print(json.dumps(found))
+"""
+
+
+def test_no_kernel_without_the_runtime_returns_an_array(tmp_path):
+    """A kernel compiled without the runtime must return no array, alone or in a tuple
+    (``_jit.kernel``). Checked on every kernel compiled by runs of every controller,
+    a chain arm, the contact estimator and the stamped predictor, and by stepping the
+    halves from Python. They run in a process of their own with an empty compile cache:
+    a kernel loaded from the cache has types for its entry point only, and the kernels
+    compiled into it would go unchecked (with a warm cache this saw 25, not all)."""
+    import json
+
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
+    out = subprocess.run([sys.executable, "-c", _RETURN_TYPES, os.path.dirname(__file__)],
+                         check=True, capture_output=True, text=True, env=env).stdout
+    found = json.loads(out.strip().splitlines()[-1])
+    assert [(name, signature) for name, signature, array in found if array] == []
+    assert len(found) > 50
 
 
 def test_every_kernel_of_the_package_runs_without_the_runtime_but_the_allocating_ones():
     """One decorator per kind (``_jit``): a kernel compiled some other way (a bare
     ``numba.njit`` in a new module) would count references again in the loop. The
     allocating kernels are named here, so a new one is a decision, not an accident."""
-    import importlib
-    import pkgutil
-
-    from numba.core.registry import CPUDispatcher
-
-    import teledelay
-
     allocating, counted = set(), 0
-    for info in pkgutil.walk_packages(teledelay.__path__, "teledelay."):
-        try:
-            module = importlib.import_module(info.name)
-        except ImportError:  # an optional extra that is not installed
+    for module, obj in _package_kernels():
+        if obj.py_func.__module__ != module:  # counted where it is defined
             continue
-        for obj in vars(module).values():
-            if not isinstance(obj, CPUDispatcher) or obj.py_func.__module__ != info.name:
-                continue
-            counted += 1
-            if obj.targetoptions.get("_nrt") is not False:
-                allocating.add(f"{info.name}.{obj.py_func.__name__}")
+        counted += 1
+        if obj.targetoptions.get("_nrt") is not False:
+            allocating.add(f"{module}.{obj.py_func.__name__}")
     assert allocating == {"teledelay.controllers.predictor.rollout",
                           "teledelay.controllers.rls._rls_update_blas",
                           "teledelay.models.arm.base_parameters"}
