@@ -8,6 +8,7 @@ with one line naming what is wrong.
 
 import argparse
 import datetime
+import os
 import pathlib
 import sys
 
@@ -59,23 +60,39 @@ def _print_metrics(metrics, stream=None):
 
 
 def _cmd_list(args):
+    """Lists from the files alone: a scenario is not resolved (resolving an arm from a
+    URDF needs pinocchio), so ``list`` works on every install and marks what needs an
+    extra, and whether that extra is installed here."""
     import tomllib
 
     from .controllers import CONTROLLERS
-    from .scenario import BUILTINS, load_scenario
+    from .extras import EXTRA_MODULES, importable, install_hint, scenario_extras
+    from .scenario import BUILTINS
     from .sweep import BUILTIN_SWEEPS
 
     print("scenarios:")
-    for name in BUILTINS:
-        print(f"  {name:<16} {load_scenario(name)['description']}")
+    any_marked = False
+    for name, path in BUILTINS.items():
+        tables = tomllib.loads(path.read_text())
+        marks = []
+        for extra in scenario_extras(tables):
+            any_marked = True
+            there = importable(EXTRA_MODULES[extra])
+            marks.append(f"[{extra}]" if there else f"[{extra}: not installed]")
+        print(f"  {name:<16} {tables.get('description', '')}"
+              + (f"  {' '.join(marks)}" if marks else ""))
     print("controllers:")
     for name, spec in CONTROLLERS.items():
         print(f"  {name:<16} {spec.description}")
     print("sweeps:")
+    sweep_mark = "[sweep]" if importable(EXTRA_MODULES["sweep"]) else "[sweep: not installed]"
     for name, path in BUILTIN_SWEEPS.items():
-        print(f"  {name:<16} {tomllib.loads(path.read_text()).get('description', '')}")
+        any_marked = True  # every sweep writes Parquet
+        print(f"  {name:<16} {tomllib.loads(path.read_text()).get('description', '')}"
+              f"  {sweep_mark}")
+    if any_marked:
+        print(f"[robots], [mujoco], [sweep]: needs that extra ({install_hint('EXTRA')})")
     return 0
-
 
 
 def _note_slow(scenarios):
@@ -165,13 +182,11 @@ def _cmd_compare(args):
 
 
 def _need_pyarrow():
-    import importlib.util
-
+    from .extras import importable, install_hint
     from .keys import ScenarioError
 
-    if importlib.util.find_spec("pyarrow") is None:
-        raise ScenarioError("sweeps write Parquet and need pyarrow: pip install "
-                            "'teledelay[sweep]'")
+    if not importable("pyarrow"):
+        raise ScenarioError(f"sweeps write Parquet and need pyarrow: {install_hint('sweep')}")
 
 
 def _cmd_sweep(args):
@@ -577,6 +592,9 @@ def main(argv=None):
     except ScenarioError as exc:
         print(f"teledelay: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader left (teledelay list | head): not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":

@@ -18,6 +18,25 @@ def test_list_names_scenarios_and_controllers(capsys):
         assert name in out
 
 
+WITHOUT_EXTRAS = ("import sys; sys.modules['pinocchio'] = None; sys.modules['mujoco'] = None; "
+                  "sys.modules['pyarrow'] = None; "
+                  "import teledelay.cli as c; sys.exit(c.main(sys.argv[1:]))")
+
+
+def test_list_works_without_the_extras_and_marks_what_needs_them():
+    """``list`` on the core install (no pinocchio, no MuJoCo): it loaded the URDF
+    scenarios and exited 2 before; now it lists them, marked."""
+    done = subprocess.run([sys.executable, "-c", WITHOUT_EXTRAS, "list"], capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    lines = {line.split()[0]: line for line in done.stdout.splitlines() if line.startswith("  ")}
+    assert "[robots: not installed]" in lines["panda-wall"]
+    assert "[robots: not installed]" in lines["planar-3link"]
+    assert "[robots" not in lines["paper-fig3"]
+    assert "[sweep: not installed]" in lines["paper-delay-map"]
+    assert "pip install '.[EXTRA]' from a clone" in done.stdout
+
+
 def test_run_writes_the_four_files(tmp_path, capsys):
     out = tmp_path / "deep" / "fig3"
     assert main(["run", "paper-fig3", "--out", str(out), "--set", "simulation.duration=2"]) == 0

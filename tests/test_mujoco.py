@@ -75,6 +75,32 @@ def _press(ke, be, force, seconds=3.0):
     return x[0] - X0[0] - 0.14, slave.contact_force_now().copy(), builtin
 
 
+def _tip_mass_along_x(q):
+    """The two-link tip's inertia along the wall normal, ``1 / (J M^-1 J^T)_xx`` (kg)."""
+    arm, z = teledelay.TwoLinkArm(), np.zeros(2)
+    M = np.column_stack([arm.inverse_dynamics(q, z, e) - arm.inverse_dynamics(q, z, z)
+                         for e in np.eye(2)])
+    J = arm.jacobian(q)
+    return 1.0 / (J @ np.linalg.solve(M, J.T))[0, 0]
+
+
+def test_the_soft_contact_adds_7_6_percent_of_the_tips_inertia():
+    """What the module docstring says of ``m_a``: 7.6 % of the tip's inertia along the
+    normal where paper-fig3's slave rests on the wall (0.147 m from the start), 3.7 %
+    at the start pose; not the 1 % that comparing with ``1 / Ahat`` suggested
+    (``Ahat`` is MuJoCo's body-level approximation, not the tip's inertia)."""
+    env = make_environment("wall", 0.14, 30.0, 1.0)
+    slave = MujocoArm(0.2, 0.2, 0.2, 0.2, [0.0, 0.0], 0.001, 4, env, X0)
+    _, _, m_a = rendered_wall(slave.model)
+    at = {name: m_a / _tip_mass_along_x(two_link.inverse_kinematics(0.2, 0.2, X0 + [dx, 0.0]))
+          for name, dx in (("start", 0.0), ("wall", 0.14), ("rest", 0.147))}
+    assert at["rest"] == pytest.approx(0.076, abs=0.001)
+    assert at["wall"] == pytest.approx(0.0735, abs=0.001)
+    assert at["start"] == pytest.approx(0.037, abs=0.001)
+    ahat = slave.model.body_invweight0[slave.model.body("link2").id, 0]
+    assert m_a * ahat == pytest.approx(0.0101, abs=1e-4)  # the "1 %" of before
+
+
 @pytest.mark.parametrize("ke,be", [(30.0, 1.0), (300.0, 5.0)])
 def test_press_test_renders_the_wall_stiffness(ke, be):
     force = 1.0

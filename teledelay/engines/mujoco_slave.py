@@ -48,9 +48,14 @@ solref / solimp (MuJoCo's direct form, constant impedance)
     so :func:`wall_solref` sets ``k = ke (1-d) Ahat`` and ``b = be (1-d) Ahat``: the
     stiffness and damping are exactly ``ke``, ``be``, in every configuration, and the
     soft constraint adds a normal inertia ``m_a`` to the tip while it is in contact
-    (``IMPEDANCE = d = 0.01``: ``m_a = 0.0101 / Ahat``, about 1 % of the tip's own
-    inertia ``1 / Ahat``; it acts only in transients, never at rest). The press test
-    (``tests/test_mujoco.py``) measures the rendered stiffness.
+    (``IMPEDANCE = d = 0.01``: ``m_a = 0.0101 / Ahat`` = 7.1 g for the paper's arm). It
+    acts only in transients, never at rest, and it is not small: ``1 / Ahat`` is MuJoCo's
+    body-level approximation, not the tip's inertia along the normal
+    ``1 / (J M^-1 J^T)_xx``, and against the latter ``m_a`` is 7.6 % where paper-fig3's
+    slave rests on the wall (0.147 m from the start; 7.35 % at the wall's surface, 3.7 %
+    at the start pose, all measured by ``tests/test_mujoco.py``). The built-in wall adds
+    no inertia, so in contact transients the MuJoCo slave is that much heavier along the
+    normal. The press test (``tests/test_mujoco.py``) measures the rendered stiffness.
 
 The contact force
     ``f_e`` is MuJoCo's: :func:`mujoco.mj_contactForce` of the pair, rotated to the
@@ -81,7 +86,7 @@ from ..devices import Device, DeviceLimits, DeviceState
 from ..models.environment import MODELS as ENVIRONMENT_MODELS
 
 __all__ = ["MujocoArm", "MujocoSlave", "slave_mjcf", "wall_solref", "IMPEDANCE", "TIP_RADIUS",
-           "INTEGRATOR", "INTEGRATORS", "require_mujoco"]
+           "INTEGRATOR", "INTEGRATORS", "require_mujoco", "check_slave_arm", "ROD_AXIAL_INERTIA"]
 
 INTEGRATORS = ("implicitfast", "RK4")
 INTEGRATOR = "implicitfast"
@@ -93,16 +98,49 @@ IMPEDANCE = 0.01
 TIP_RADIUS = 0.005
 """Radius of the tip sphere, m."""
 
+ROD_AXIAL_INERTIA = 1e-9
+"""The rods' inertia about their own axis in :func:`slave_mjcf`, kg m^2 (no effect on
+planar motion; MuJoCo needs a body's three principal moments)."""
+
+MJ_MINVAL = 1e-15
+"""MuJoCo's ``mjMINVAL``: a moving body's mass must not be below it."""
+
+
+def check_slave_arm(m1, m2, l1, l2, where="slave"):
+    """Refuse, before MuJoCo builds it, a two-link slave MuJoCo would refuse.
+
+    MuJoCo compiles a body's principal moments only if they satisfy the triangle
+    inequality exactly (``A + B >= C``: "inertia must satisfy A + B >= C"), and a moving
+    body's mass only from ``mjMINVAL`` = 1e-15 kg. The rods of :func:`slave_mjcf` have the
+    moments ``(ROD_AXIAL_INERTIA, m l^2/12, m l^2/12)``, so a rod must have
+    ``2 m l^2 / 12 >= ROD_AXIAL_INERTIA`` (1e-9 kg m^2): ``m >= 6e-9 / l^2`` kg, 1.5e-7 kg
+    for a 0.2 m rod. Raises :class:`~teledelay.keys.ScenarioError` naming
+    ``<where>.m1`` / ``<where>.m2``.
+    """
+    from ..keys import ScenarioError
+
+    for i, (m, l) in enumerate(((m1, l1), (m2, l2)), start=1):
+        m, l = float(m), float(l)
+        moment = m * l * l / 12.0  # as slave_mjcf writes it
+        lightest = max(6.0 * ROD_AXIAL_INERTIA / (l * l), MJ_MINVAL) if l > 0 else float("inf")
+        if not (m >= MJ_MINVAL and moment + moment >= ROD_AXIAL_INERTIA):
+            raise ScenarioError(
+                f"{where}.m{i}: {m:g} kg is too light for MuJoCo: a rod of {where}.l{i} = "
+                f"{l:g} m needs at least {lightest:.3g} kg (its two moments of inertia "
+                f"m l^2/12 = {moment:.3g} kg m^2 must add up to its axial one, "
+                f"{ROD_AXIAL_INERTIA:g})")
+
 
 def require_mujoco():
     """The ``mujoco`` module, or a one-line error naming the key."""
+    from ..extras import install_hint
     from ..keys import ScenarioError
 
     try:
         import mujoco
     except ImportError:
         raise ScenarioError("slave.engine: \"mujoco\" needs the mujoco package "
-                            "(pip install 'teledelay[mujoco]')") from None
+                            f"({install_hint('mujoco')})") from None
     return mujoco
 
 
@@ -111,7 +149,8 @@ def slave_mjcf(m1, m2, l1, l2, gravity, timestep, wall=None, radius=TIP_RADIUS,
     """The MJCF of the two-link arm of eq. (59) (and, with ``wall = x_wall``, the wall
     whose surface the tip's centre meets at ``x = x_wall``); see the module docstring."""
     g = [float(v) for v in gravity] + [0.0] * (3 - len(gravity))
-    eps = 1e-9  # the rods' inertia about their own axis: no effect on planar motion
+    m1, m2, l1, l2 = float(m1), float(m2), float(l1), float(l2)  # repr of a numpy float is not MJCF
+    eps = ROD_AXIAL_INERTIA  # the rods' inertia about their own axis
 
     def rod(m, l):
         i = m * l * l / 12.0
@@ -211,13 +250,22 @@ class MujocoArm(Device):
         mujoco = require_mujoco()
         if integrator not in INTEGRATORS:
             raise ValueError(f"integrator must be one of {', '.join(INTEGRATORS)}")
+        check_slave_arm(m1, m2, l1, l2)
         self.integrator = integrator
         self.mujoco = mujoco
         wall = None
         if environment.model == ENVIRONMENT_MODELS.index("wall"):
             wall = float(x0[0]) + environment.wall_x
-        self.model = mujoco.MjModel.from_xml_string(
-            slave_mjcf(m1, m2, l1, l2, gravity, dt / substeps, wall, integrator=integrator))
+        try:
+            self.model = mujoco.MjModel.from_xml_string(
+                slave_mjcf(m1, m2, l1, l2, gravity, dt / substeps, wall, integrator=integrator))
+        except ValueError as exc:  # what check_slave_arm does not foresee, still one line
+            from ..keys import ScenarioError
+
+            reason = next((line.strip() for line in str(exc).splitlines() if line.strip()),
+                          type(exc).__name__)
+            raise ScenarioError(f"slave.engine: MuJoCo refuses the slave's model: "
+                                f"{reason.removeprefix('Error: ')}") from None
         self.data = mujoco.MjData(self.model)
         self.dt = float(dt)
         self.substeps = int(substeps)

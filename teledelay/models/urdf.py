@@ -12,23 +12,41 @@ one-degree-of-freedom revolute or prismatic joints; it becomes the flat arrays o
 ``source`` is a URDF path, the name of a robot shipped with this package
 (:data:`PACKAGE_ROBOTS`: ``"paper_two_link"``, ``"planar_3link"``) or of one shipped
 by the ``example-robot-data`` distribution (:data:`EXAMPLE_ROBOTS`, e.g. ``"panda"``).
+
+Refusals
+    A URDF that cannot be a physical serial arm is refused with one line naming the link
+    or joint (a :class:`ValueError`, ``"source: link 'link2' has a negative mass (-1)"``),
+    before Pinocchio reads it: :func:`check_urdf` reads the XML itself (Pinocchio drops
+    what it cannot parse, e.g. a NaN mass, and hides whether a link had an ``<inertial>``),
+    see there for the masses and inertias accepted. What urdfdom (Pinocchio's URDF parser)
+    writes to the C++ standard error while it reads is captured, not shown, and its
+    reason (``malformed XML at line 30 (XML_ERROR_MISMATCHED_ELEMENT ...)``) is the end
+    of the one line.
 """
 
+import difflib
 import importlib.metadata
 import math
+import os
 import pathlib
+import re
+import sys
+import tempfile
+import xml.etree.ElementTree as ElementTree
 from collections import namedtuple
 
 import numpy as np
 
+from ..extras import install_hint
 from .chain import (N_BODY_PARAMETERS, PRISMATIC, REVOLUTE, base_parameters_map, base_to_full,
                     chain_base_regressor, chain_forward_dynamics, chain_forward_kinematics,
                     chain_inverse_dynamics, chain_jacobian, chain_jacobian_dot_qd,
                     chain_mass_matrix, chain_regressor, full_to_base, make_chain, make_work,
                     task_rows)
 
-__all__ = ["load_chain", "LoadedChain", "SerialArm", "robot_path", "EXAMPLE_ROBOTS",
-           "PACKAGE_ROBOTS"]
+__all__ = ["load_chain", "LoadedChain", "SerialArm", "robot_path", "check_urdf", "EXAMPLE_ROBOTS",
+           "PACKAGE_ROBOTS", "MIN_LINK_MASS", "INERTIA_RTOL", "AXIS_MIN_NORM",
+           "MASS_MATRIX_RCOND"]
 
 _ROBOTS_DIR = pathlib.Path(__file__).resolve().parent.parent / "robots"
 
@@ -130,13 +148,471 @@ def _import_pinocchio():
     try:
         import pinocchio
     except ImportError:  # pragma: no cover - depends on the environment
-        raise ImportError("loading a URDF needs pinocchio (pip install pin)") from None
+        raise ImportError(f"loading a URDF needs pinocchio ({install_hint('robots')})") from None
     return pinocchio
 
 
 def _first_line(exc):
     text = str(exc).strip().splitlines()
     return text[-1].strip() if text else type(exc).__name__
+
+
+MIN_LINK_MASS = 1e-6
+"""The smallest mass, kg, of a link that a joint moves (see :func:`check_urdf`)."""
+
+INERTIA_RTOL = 1e-6
+"""How far, relative to the largest principal moment, a link's principal moments of
+inertia may fall below zero or break the triangle inequality (see :func:`check_urdf`)."""
+
+_MOVING_TYPES = ("revolute", "continuous", "prismatic")
+_INERTIA_KEYS = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
+
+AXIS_MIN_NORM = 1e-12
+"""The smallest norm of a moving joint's ``<axis>``; a shorter one is a zero axis (its
+direction is rounding noise), see :func:`check_urdf`."""
+
+URDFInfo = namedtuple("URDFInfo", ["mimic", "xml_error", "tree"])
+URDFInfo.__doc__ = """What :func:`check_urdf` returns.
+
+mimic : dict, joint name -> the joint its ``<mimic>`` follows.
+xml_error : str or None, why Python's XML parser could not read the file (then nothing
+    was checked; urdfdom's own reason is preferred when it refuses the file too).
+tree : the links and joints read (None when nothing was checked), for the checks of the
+    bodies a chosen chain moves (:func:`load_chain`).
+"""
+
+_Tree = namedtuple("_Tree", ["links", "kind", "axis", "parent_joint", "child_of", "children"])
+# links: the <link> elements in file order; kind: joint -> type; axis: joint -> <axis> or
+# None; parent_joint: link -> the joint whose child it is; child_of: joint -> its child
+# link; children: link -> the joints whose parent it is.
+
+
+def _number(text):
+    """``text`` as a float, or None when it is not a number."""
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return None
+
+
+def _vector(text):
+    """Three floats of a URDF ``"x y z"`` attribute, or None when it is not three numbers."""
+    parts = str(text).split()
+    values = [_number(v) for v in parts]
+    if len(values) != 3 or any(v is None for v in values):
+        return None
+    return np.array(values)
+
+
+def _binary_byte(data):
+    """``(offset, byte)`` of the first byte no XML text has (a control character other
+    than tab, line feed and carriage return: NUL, ...), or None."""
+    found = re.search(rb"[\x00-\x08\x0b\x0c\x0e-\x1f]", data)
+    return None if found is None else (found.start(), data[found.start()])
+
+
+def _local(tag):
+    """An element tag without its namespace: ``{http://...}robot`` -> ``robot``."""
+    return tag.rsplit("}", 1)[-1] if isinstance(tag, str) else tag
+
+
+def check_urdf(path, joints=None, lock=None):
+    """Refuse a URDF that no physical serial arm can have, naming the link or joint.
+
+    Reads the file with :mod:`xml.etree.ElementTree` (Pinocchio silently drops an
+    ``<inertial>`` it cannot parse and does not say whether a link had one; XML
+    namespaces are ignored, as urdfdom ignores them) and refuses, with a one-line
+    :class:`ValueError` starting ``"source: "``:
+
+    * a binary file (``not an XML file (binary: byte 0x00 at offset 3)``);
+    * a link or joint defined twice; a closed loop: a link that is the child of two
+      joints (a URDF is a tree), or joints whose parent links lead back round to their
+      own child (these, which urdfdom refuses or misreads, over the whole file);
+
+    and, for the joints that move (``joints``: by default every joint that is not
+    ``fixed``; :func:`load_chain` passes the chain it moves) and the links they carry
+    (the child link of each moving joint and every link below it: what a locked or fixed
+    joint welds to a moving body enters its dynamics; a link no moving joint carries,
+    such as a sensor on a mobile base or the other arm, is not checked; the inertia tensor
+    of a link that only prismatic joints carry, which translates and never turns, neither:
+    PR2's ``sensor_mount_link`` on its torso lift):
+
+    * a revolute, continuous or prismatic joint whose ``<axis>`` is not finite or zero
+      (of norm below :data:`AXIS_MIN_NORM`, 1e-12); also a locked joint named in
+      ``lock`` (its value turns about that axis);
+    * a link a moving joint moves (it is the joint's child) without ``<inertial>``;
+    * a mass that is absent, not a number, not finite or negative; the mass of a link a
+      moving joint moves below :data:`MIN_LINK_MASS` (1e-6 kg);
+    * an inertia with a missing or non-finite entry, a negative moment, principal moments
+      below zero (not positive definite) or breaking the triangle inequality (each at
+      most the sum of the other two), by more than :data:`INERTIA_RTOL` of the largest;
+      an inertia on a link of zero mass.
+
+    The lower bound on masses. A link a joint moves is a body: its mass must be finite
+    and at least :data:`MIN_LINK_MASS` = 1e-6 kg (a milligram, far below any part an
+    actuator moves; the lightest moving link of the example-robot-data arms weighs 12 g).
+    Below it the mass matrix is a sum of terms some of which are 1e-6 of the others or
+    less (1e-300 underflows), and the run only blows up later, looking like the
+    controller's fault. A mass of exactly zero, or a tiny one, is accepted only on a link
+    welded to a body (by a ``fixed`` or a locked joint): a massless frame such as
+    ``tool0`` or ``panda_hand_tcp``, which only adds its mass to the body it is welded to
+    (so101's ``gripper_frame_link`` weighs 1e-9 kg); a massless frame also needs no
+    inertia (zeros or no ``<inertial>``). Principal moments of exactly zero (a thin rod, a
+    point mass: finger_edu's lower link) are the limit of a real body and accepted; a
+    negative one is not. That the bodies a joint carries have some inertia about its axis
+    (a nonsingular mass matrix) is checked by :func:`load_chain` on the built chain.
+
+    Also collected, for :func:`load_chain` to refuse when the joint moves: the
+    ``<mimic>`` joints (teledelay moves every joint independently).
+
+    Parameters
+    ----------
+    path : str or path
+    joints : sequence of str, optional
+        The joints that move (default: every joint that is not ``fixed``); ``()`` checks
+        the structure only.
+    lock : iterable of str, optional
+        Locked joints held away from zero, whose axes are checked too.
+
+    Returns
+    -------
+    URDFInfo
+        ``(mimic, xml_error, tree)``; a file that is not XML or whose root is not
+        ``<robot>`` is not checked here (urdfdom says why, see :func:`load_chain`).
+    """
+    def refuse(text):
+        raise ValueError(f"source: {text}")
+
+    try:
+        data = pathlib.Path(path).read_bytes()
+    except OSError as exc:
+        return URDFInfo({}, f"cannot read the file ({exc.strerror or exc})", None)
+    binary = _binary_byte(data)
+    if binary is not None:
+        refuse(f"cannot read URDF {str(path)!r}: not an XML file (binary: byte "
+               f"0x{binary[1]:02x} at offset {binary[0]})")
+    try:
+        root = ElementTree.fromstring(data)
+    except ElementTree.ParseError as exc:
+        return URDFInfo({}, f"malformed XML ({exc})", None)
+    for element in root.iter():  # <robot xmlns="..."> names every tag {ns}tag
+        element.tag = _local(element.tag)
+    if root.tag != "robot":
+        return URDFInfo({}, None, None)
+
+    for tag in ("link", "joint"):
+        seen = set()
+        for element in root.findall(tag):
+            name = element.get("name")
+            if name is not None and name in seen:
+                refuse(f"{tag} {name!r} is defined twice")
+            seen.add(name)
+    parents = {}  # child link -> the joints that have it as their child
+    parent_of = {}  # joint -> its parent link
+    child_of = {}
+    children = {}
+    kind_of = {}
+    axis_of = {}
+    mimic = {}
+    for joint in root.findall("joint"):
+        name = joint.get("name")
+        kind = joint.get("type")
+        kind_of[name] = kind
+        axis_of[name] = joint.find("axis")
+        child, parent = joint.find("child"), joint.find("parent")
+        if child is not None and child.get("link") is not None:
+            parents.setdefault(child.get("link"), []).append(name)
+            child_of[name] = child.get("link")
+        if parent is not None and parent.get("link") is not None:
+            parent_of[name] = parent.get("link")
+            children.setdefault(parent.get("link"), []).append(name)
+        follows = joint.find("mimic")
+        if follows is not None and kind in _MOVING_TYPES + ("floating", "planar"):
+            mimic[name] = follows.get("joint")
+    for link, joints_ in parents.items():
+        if len(joints_) > 1:
+            count = {2: "two", 3: "three"}.get(len(joints_), str(len(joints_)))
+            refuse(f"link {link!r} is the child of {count} joints "
+                   f"({', '.join(repr(j) for j in joints_)}): a closed loop, and a URDF must "
+                   "be a tree")
+    for link in parents:  # every link now has one parent joint: walk up from each
+        walked, at = [], link
+        while at in parents:
+            joint = parents[at][0]
+            if joint in walked:
+                loop = walked[walked.index(joint):]
+                refuse(f"joint{'s' if len(loop) > 1 else ''} "
+                       f"{', '.join(repr(j) for j in loop)} form{'' if len(loop) > 1 else 's'} "
+                       f"a closed loop (through link {at!r}): a URDF must be a tree")
+            walked.append(joint)
+            at = parent_of.get(joint)
+    tree = _Tree(root.findall("link"), kind_of, axis_of,
+                 {link: js[0] for link, js in parents.items()}, child_of, children)
+    if joints is None:
+        joints = [name for name, kind in kind_of.items() if kind != "fixed"]
+    _check_bodies(tree, joints, lock)
+    return URDFInfo(mimic, None, tree)
+
+
+def _check_axis(tree, name):
+    kind = tree.kind.get(name)
+    axis = tree.axis.get(name)
+    if kind not in _MOVING_TYPES or axis is None:
+        return
+    text = axis.get("xyz", "1 0 0")
+    xyz = _vector(text)
+    if xyz is None:
+        return  # urdfdom's refusal
+    if not np.all(np.isfinite(xyz)):
+        raise ValueError(f"source: joint {name!r} has an axis that is not finite "
+                         f"(<axis xyz=\"{text}\"/>)")
+    scale = float(np.max(np.abs(xyz)))  # scaled first: the squares of 1e-300 underflow
+    norm = scale * float(np.linalg.norm(xyz / scale)) if scale > 0.0 else 0.0
+    if norm < AXIS_MIN_NORM:
+        size = "" if norm == 0.0 else f", of norm {norm:.3g} < {AXIS_MIN_NORM:g}"
+        raise ValueError(f"source: joint {name!r} has a zero axis (<axis xyz=\"{text}\"/>"
+                         f"{size}): a {kind} joint needs a direction")
+
+
+def _carried(tree, moving):
+    """The links the ``moving`` joints carry (each one's child link and every link below):
+    link -> whether one of them turns it (a revolute or continuous joint above it; a link
+    only prismatic joints carry translates, and its rotational inertia is in no equation
+    of motion)."""
+    moving = set(moving)
+    carried = {}
+    stack = [(tree.child_of[j], tree.kind[j] != "prismatic") for j in moving
+             if j in tree.child_of]
+    while stack:
+        link, turns = stack.pop()
+        if carried.get(link) is True or (link in carried and not turns):
+            continue
+        carried[link] = turns
+        stack.extend((tree.child_of[j], turns or (j in moving and tree.kind[j] != "prismatic"))
+                     for j in tree.children.get(link, ()) if j in tree.child_of)
+    return carried
+
+
+def _check_bodies(tree, joints, lock=None):
+    """The checks of :func:`check_urdf` on the moving ``joints`` and the links they carry."""
+    moving = [j for j in joints if j in tree.kind]  # an unknown name: load_chain's refusal
+    for name in moving + [j for j in (lock or ()) if j in tree.kind]:
+        _check_axis(tree, name)
+    moving_set = set(moving)
+    carried = _carried(tree, moving)
+
+    for link in tree.links:
+        name = link.get("name")
+        if name not in carried:
+            continue
+        joint = tree.parent_joint.get(name)
+        moved = joint in moving_set
+        _check_inertial(name, link.find("inertial"), joint if moved else None, carried[name])
+
+
+def _check_inertial(name, inertial, joint, turns=True):
+    """The mass and inertia of link ``name``, which the moving ``joint`` moves (None: a
+    link welded to a moving body); its inertia tensor only if a joint ``turns`` it."""
+    def refuse(text):
+        raise ValueError(f"source: {text}")
+
+    moved = joint is not None
+    if inertial is None:
+        if moved:
+            refuse(f"link {name!r} has no <inertial>: a link that joint {joint!r} moves "
+                   "needs a mass and an inertia")
+        return
+    origin = inertial.find("origin")
+    if origin is not None:
+        for attr in ("xyz", "rpy"):
+            if origin.get(attr) is None:
+                continue
+            v = _vector(origin.get(attr))
+            if v is None or not np.all(np.isfinite(v)):
+                refuse(f"link {name!r} has an <inertial> origin {attr}=\"{origin.get(attr)}\" "
+                       "that is not three finite numbers")
+    mass_element = inertial.find("mass")
+    text = mass_element.get("value") if mass_element is not None else None
+    if text is None:
+        refuse(f"link {name!r} has an <inertial> without a mass (<mass value=\"...\"/>)")
+    mass = _number(text)
+    if mass is None or not math.isfinite(mass):
+        refuse(f"link {name!r} has a mass that is not a finite number ({text.strip()!r})")
+    if mass < 0.0:
+        refuse(f"link {name!r} has a negative mass ({mass:g})")
+    if moved and mass < MIN_LINK_MASS:
+        refuse(f"link {name!r} has a mass of {mass:g} kg, below {MIN_LINK_MASS:g} kg: a link "
+               f"that joint {joint!r} moves must weigh at least that")
+    element = inertial.find("inertia")
+    if not turns:  # translated only: its inertia tensor never enters the dynamics
+        return
+    if element is None:
+        if mass > 0.0:
+            refuse(f"link {name!r} has a mass but no <inertia>")
+        return
+    entries = {}
+    for key in _INERTIA_KEYS:
+        value = _number(element.get(key))
+        if value is None or not math.isfinite(value):
+            what = "no" if element.get(key) is None else f"a non-finite {element.get(key)!r}"
+            refuse(f"link {name!r} has {what} {key} in its <inertia>")
+        entries[key] = value
+    matrix = np.array([[entries["ixx"], entries["ixy"], entries["ixz"]],
+                       [entries["ixy"], entries["iyy"], entries["iyz"]],
+                       [entries["ixz"], entries["iyz"], entries["izz"]]])
+    if mass == 0.0:
+        if np.any(matrix != 0.0):
+            refuse(f"link {name!r} has an inertia but a mass of zero")
+        return
+    moments = np.linalg.eigvalsh(matrix)
+    tol = INERTIA_RTOL * max(float(np.max(np.abs(moments))), 0.0)
+    for key in ("ixx", "iyy", "izz"):
+        if entries[key] < -tol:
+            refuse(f"link {name!r} has a negative moment of inertia ({key} = {entries[key]:g})")
+    shown = ", ".join(f"{v:.6g}" for v in moments)
+    if moments[0] < -tol:
+        refuse(f"link {name!r} has an inertia that is not positive definite (principal "
+               f"moments {shown})")
+    if moments[2] > moments[0] + moments[1] + tol:
+        refuse(f"link {name!r} has principal moments of inertia {shown} that break the "
+               f"triangle inequality ({moments[2]:.6g} > {moments[0]:.6g} + "
+               f"{moments[1]:.6g})")
+
+
+def _quiet_call(func, *args):
+    """``func(*args)`` with file descriptor 2 (where C++ writes its errors) sent to a
+    temporary file: ``(result, exception or None, what was written)``.
+
+    The redirect is of the process's file descriptor 2, not of ``sys.stderr``: while
+    ``func`` runs, whatever any thread of the process writes to the standard error goes
+    to the temporary file (and comes back in ``what was written``, not on the terminal).
+    It is undone in a ``finally``, whatever ``func`` raises (KeyboardInterrupt too); if it
+    cannot be made (no descriptor 2, no temporary file, ``dup2`` failing), ``func`` runs
+    with the standard error left as it is, and nothing of it is lost.
+    """
+    def plain():
+        try:
+            return func(*args), None, ""
+        except Exception as exc:  # noqa: BLE001 - handed back to the caller
+            return None, exc, ""
+
+    try:
+        sys.stderr.flush()
+    except (AttributeError, OSError, ValueError):  # pragma: no cover - no usable stderr
+        pass
+    try:
+        saved = os.dup(2)
+    except OSError:  # pragma: no cover - no file descriptor 2 at all
+        return plain()
+    try:
+        sink = tempfile.TemporaryFile()
+    except OSError:  # pragma: no cover - no temporary directory
+        os.close(saved)
+        return plain()
+    with sink:
+        try:
+            try:
+                os.dup2(sink.fileno(), 2)
+            except OSError:
+                return plain()  # fd 2 untouched (restored below all the same)
+            try:
+                result, error = func(*args), None
+            except Exception as exc:  # noqa: BLE001 - handed back to the caller
+                result, error = None, exc
+        finally:
+            try:
+                os.dup2(saved, 2)
+            finally:
+                os.close(saved)
+        sink.seek(0)
+        text = sink.read().decode("utf-8", "replace")
+    return result, error, text
+
+
+_XML_ERROR = re.compile(r"Error=(XML_\w+)\s+ErrorID=\d+\s+\(0x[0-9a-fA-F]+\)\s+"
+                        r"Line number=(\d+)(?::\s*(.*))?")
+_GENERIC = ("joint xml is not initialized correctly",)
+
+
+def _parser_reason(text):
+    """urdfdom's error lines (``Error:   ...``, each followed by ``at line N in
+    file.cpp``) as one line, the XML errors of tinyxml2 made readable."""
+    reasons = []
+    for line in text.splitlines():
+        line = line.strip()
+        if not line.startswith("Error:"):
+            continue
+        msg = line[len("Error:"):].strip()
+        xml = _XML_ERROR.search(msg)
+        if xml:
+            name, number, detail = xml.groups()
+            if name == "XML_ERROR_EMPTY_DOCUMENT":
+                msg = "the file is empty (XML_ERROR_EMPTY_DOCUMENT)"
+            else:
+                msg = (f"malformed XML at line {number} ({name}"
+                       f"{': ' + detail.strip() if detail else ''})")
+        msg = msg.split(".  ", 1)[0].strip().rstrip(".")
+        if msg and msg not in reasons and msg not in _GENERIC:
+            reasons.append(msg)
+    return "; ".join(reasons)
+
+
+def _read_model(pin, path):
+    """Pinocchio's model of the URDF at ``path``, checked first by :func:`check_urdf`;
+    ``(model, URDFInfo)`` or a one-line ValueError."""
+    info = check_urdf(path, joints=())  # the structure: the bodies once the chain is known
+    model, error, noise = _quiet_call(pin.buildModelFromUrdf, str(path))
+    reason = _parser_reason(noise)
+    if error is not None:
+        raise ValueError(f"source: cannot read URDF {str(path)!r}: "
+                         f"{reason or info.xml_error or _first_line(error)}")
+    if info.xml_error is not None:  # urdfdom read what Python's XML parser could not
+        raise ValueError(f"source: cannot read URDF {str(path)!r}: {info.xml_error}")
+    return model, info, reason
+
+
+_DROPPED = re.compile(r"Could not parse inertial element for Link \[([^\]]*)\]")
+
+
+def _check_moving_bodies(info, reason, moving, lock, path):
+    """The checks of :func:`check_urdf` on the ``moving`` joints and the links they carry
+    (``lock``: the locked joints held away from zero); then a link among them whose
+    ``<inertial>`` urdfdom dropped (``reason``) and check_urdf let by."""
+    if info.tree is None:  # pragma: no cover - urdfdom read what is not a <robot>
+        return
+    _check_bodies(info.tree, moving, lock)
+    carried = _carried(info.tree, moving)
+    dropped = [m for m in _DROPPED.findall(reason) if m in carried]
+    if dropped:  # pragma: no cover - check_urdf refuses every inertial urdfdom drops
+        raise ValueError(f"source: cannot read URDF {str(path)!r}: {reason}")
+
+
+_FRAME_RANK = {"BODY": 0, "OP_FRAME": 1, "FIXED_JOINT": 2, "JOINT": 3}
+
+
+def _frame_id(model, name):
+    """The index of the frame ``name`` (None if there is none): when a link and a joint
+    share the name (z1's ``gripperStator``), the link's frame."""
+    ids = [i for i, f in enumerate(model.frames) if f.name == name]
+    if not ids:
+        return None
+    return min(ids, key=lambda i: (_FRAME_RANK.get(str(model.frames[i].type).rsplit(".", 1)[-1],
+                                                   len(_FRAME_RANK)), i))
+
+
+def _no_frame(model, tip, label):
+    """The refusal of an unknown tip: the frames of the links (and operational frames)
+    the moving joints carry, the names nearest ``tip`` first."""
+    names = []
+    for f in model.frames:
+        kind = str(f.type).rsplit(".", 1)[-1]
+        if f.parentJoint > 0 and kind in ("BODY", "OP_FRAME") and f.name not in names:
+            names.append(f.name)
+    near = difflib.get_close_matches(tip, names, n=len(names) or 1)
+    ordered = near + [n for n in names if n not in near]
+    listing = ", ".join(ordered) if ordered else "none"
+    return ValueError(f"tip: no frame {tip!r} in {label}; the frames of its moving chain: "
+                      f"{listing}")
 
 
 def load_chain(source, tip, joints=None, lock=None, task="xyz", gravity=None):
@@ -171,7 +647,8 @@ def load_chain(source, tip, joints=None, lock=None, task="xyz", gravity=None):
     Raises
     ------
     ValueError
-        One line naming the offending input: ``source`` (unknown, unreadable),
+        One line naming the offending input: ``source`` (unknown, unreadable, a link or
+        joint no physical arm has: :func:`check_urdf`; a ``<mimic>`` joint that moves),
         ``tip`` (unknown frame, not on the last moving joint), ``joints`` (unknown,
         repeated, not a serial chain, not a 1-DOF revolute/prismatic joint),
         ``lock`` (unknown joint, a moving joint, not finite), ``gravity``, ``task``, or
@@ -179,10 +656,7 @@ def load_chain(source, tip, joints=None, lock=None, task="xyz", gravity=None):
     """
     pin = _import_pinocchio()
     path = robot_path(source)
-    try:
-        full = pin.buildModelFromUrdf(str(path))
-    except Exception as exc:  # pinocchio raises plain ValueError/RuntimeError
-        raise ValueError(f"source: cannot read URDF {str(path)!r}: {_first_line(exc)}") from None
+    full, info, reason = _read_model(pin, path)
     label = f"{source}" if not isinstance(source, pathlib.Path) else str(source)
     if not isinstance(tip, str):
         raise ValueError(f"tip must be a frame name, got {tip!r}")
@@ -199,9 +673,10 @@ def load_chain(source, tip, joints=None, lock=None, task="xyz", gravity=None):
 
     names = list(full.names)  # index 0 is the universe
     if joints is None:
-        if not full.existFrame(tip):
-            raise ValueError(f"tip: no frame {tip!r} in {label}")
-        j = full.frames[full.getFrameId(tip)].parentJoint
+        fid = _frame_id(full, tip)
+        if fid is None:
+            raise _no_frame(full, tip, label)
+        j = full.frames[fid].parentJoint
         path_ids = []
         while j > 0:
             path_ids.append(j)
@@ -223,6 +698,7 @@ def load_chain(source, tip, joints=None, lock=None, task="xyz", gravity=None):
         if not moving:
             raise ValueError("joints: at least one joint must move")
         moving.sort()
+    moving_names = {names[j] for j in moving}
     lock = {} if lock is None else dict(lock)
     q_ref = pin.neutral(full)
     for name, value in lock.items():
@@ -246,12 +722,19 @@ def load_chain(source, tip, joints=None, lock=None, task="xyz", gravity=None):
             q_ref[jm.idx_q + 1] = math.sin(value)
         else:
             raise ValueError(f"lock: joint {name!r} is a {kind}; only 1-DOF joints take a value")
+    _check_moving_bodies(info, reason, [names[j] for j in moving],
+                         [name for name, value in lock.items() if float(value) != 0.0], path)
     locked = [j for j in range(1, full.njoints) if j not in moving]
-    model = pin.buildReducedModel(full, locked, q_ref) if locked else full
+    try:
+        model = pin.buildReducedModel(full, locked, q_ref) if locked else full
+    except (RuntimeError, ValueError) as exc:  # pragma: no cover - pinocchio's own refusals
+        raise ValueError(f"source: cannot lock the joints of {label}: {_first_line(exc)}") from None
 
-    if not model.existFrame(tip):
-        raise ValueError(f"tip: no frame {tip!r} in {label}")
+    tip_id = _frame_id(model, tip)
+    if tip_id is None:
+        raise _no_frame(model, tip, label)
     n = model.njoints - 1
+    subspaces = None
     jtype = np.empty(n, dtype=np.int64)
     axis = np.empty((n, 3))
     rot = np.empty((n, 3, 3))
@@ -272,8 +755,12 @@ def load_chain(source, tip, joints=None, lock=None, task="xyz", gravity=None):
             raise ValueError(f"joints: {name!r} is a {kind}; only 1-DOF revolute or prismatic "
                              "joints can move")
         jt, ax, bounded = _JOINTS[kind]
-        if ax is None:
-            ax = np.array(jm.extract().axis, dtype=np.float64)
+        if ax is None:  # unaligned: the joint's motion subspace (linear, angular) is the axis
+            if subspaces is None:
+                data = model.createData()
+                pin.forwardKinematics(model, data, pin.neutral(model))
+                subspaces = [np.array(d.S, dtype=np.float64).reshape(6) for d in data.joints]
+            ax = subspaces[i][3:] if jt == REVOLUTE else subspaces[i][:3]
         jtype[i - 1] = jt
         axis[i - 1] = ax
         placement = model.jointPlacements[i]
@@ -288,7 +775,7 @@ def load_chain(source, tip, joints=None, lock=None, task="xyz", gravity=None):
                 raise ValueError(f"joints: {name!r} has position limits [{lo}, {hi}] in {label}")
             if lo < hi:
                 lower[i - 1], upper[i - 1] = lo, hi
-    frame = model.frames[model.getFrameId(tip)]
+    frame = model.frames[tip_id]
     if frame.parentJoint != n:
         where = (f"joint {model.names[frame.parentJoint]!r}" if frame.parentJoint > 0
                  else "the base")
@@ -300,9 +787,62 @@ def load_chain(source, tip, joints=None, lock=None, task="xyz", gravity=None):
                                                              frame.placement.translation]))):
         if not np.all(np.isfinite(values)):
             raise ValueError(f"source: {label} has non-finite {label_}")
+    # after the chain checks: a mimic pair that is no serial chain is refused as such
+    for follower, leader in info.mimic.items():
+        # the leader moves: the follower (moving on its own, or locked) would not follow
+        # it. A follower that moves while its leader is locked is a joint of its own
+        # (test_chain's Panda finger, panda_finger_joint2, with panda_finger_joint1 locked).
+        if leader in moving_names and follower in names[1:]:
+            raise ValueError(f"source: joint {follower!r} mimics joint {leader!r} (<mimic>), "
+                             "and teledelay moves every joint on its own: lock both, or "
+                             "remove the <mimic>")
     chain = make_chain(jtype, axis, rot, pos, frame.placement.rotation,
                        frame.placement.translation, g, rows)
+    _check_mass_matrix(chain, theta, jtype, joint_names, lower, upper)
     return LoadedChain(chain, theta, joint_names, lower, upper)
+
+
+MASS_MATRIX_RCOND = 1e-12
+"""The smallest eigenvalue of an arm's mass matrix, relative to its largest, below which
+the matrix is singular (see :func:`load_chain`)."""
+
+
+def _check_mass_matrix(chain, theta, jtype, joint_names, lower, upper):
+    """Refuse a chain whose mass matrix is singular, naming the joint whose column is
+    degenerate: the bodies it carries have no inertia about its axis (a revolute joint:
+    zero moment about the axis through the joint of all the bodies after it, e.g. a
+    point mass on the axis; a prismatic joint: no mass after it), and the forward
+    dynamics divides by zero at once. Checked at the neutral pose (zero clipped into the
+    limits) and at a generic pose (fixed pseudo-random angles within the limits): only a
+    matrix singular at both is refused, so a posture that is singular by accident of
+    geometry (two axes aligned over point masses) does not refuse an arm that is
+    regular everywhere else."""
+    n = jtype.shape[0]
+    work = make_work(chain)
+    rng = np.random.default_rng(12345)
+    generic = rng.uniform(-math.pi, math.pi, n)
+    finite = np.isfinite(lower) & np.isfinite(upper)
+    share = rng.uniform(0.2, 0.8, n)
+    generic[finite] = lower[finite] + share[finite] * (upper[finite] - lower[finite])
+    generic[~finite & (jtype == PRISMATIC)] *= 0.1 / math.pi
+    found = None
+    for q in (np.clip(np.zeros(n), lower, upper), generic):
+        M = np.empty((n, n))
+        chain_mass_matrix(chain, work, theta, q, M)
+        if not np.all(np.isfinite(M)):  # pragma: no cover - theta and placements are finite
+            return
+        values, vectors = np.linalg.eigh(M)
+        top = float(np.max(np.abs(values)))
+        if top > 0.0 and values[0] > MASS_MATRIX_RCOND * top:
+            return
+        if found is None:
+            found = (values[0], top, int(np.argmax(np.abs(vectors[:, 0]))))
+    smallest, top, j = found
+    what = ("no inertia about its axis (a revolute joint: the moment about its axis of "
+            "every body after it is zero)" if jtype[j] == REVOLUTE
+            else "no mass (a prismatic joint: every body after it weighs nothing)")
+    raise ValueError(f"source: joint {joint_names[j]!r} moves {what}: the mass matrix is "
+                     f"singular (smallest eigenvalue {smallest:.3g}, largest {top:.3g})")
 
 
 class SerialArm:

@@ -7,7 +7,11 @@ chain read from a URDF; both work in the same task (``l = 2`` for ``"xy"``, 3 fo
 ``start`` (the paper's pose, or a URDF arm's tip at its posture) and ``posture`` (the
 neutral pose), ``operator.target`` and ``alpha0`` sized to the task; and it refuses an
 arm that cannot be built, a start out of reach, or a hand reference that leaves the
-workspace, naming the key.
+workspace, naming the key. A URDF no physical arm has (a negative or missing mass, an
+impossible inertia, a zero joint axis, a closed loop, a moving ``<mimic>`` joint, see
+:func:`teledelay.models.urdf.check_urdf`) is refused as ``<arm>.urdf``, in one line; a
+two-link slave MuJoCo would refuse (``[slave] engine = "mujoco"``, links too light for
+its inertia check) as ``slave.m1`` / ``slave.m2``, before anything is built.
 
 URDF arms are loaded with pinocchio (the ``robots`` extra) and kept in a cache, so that
 a sweep of many runs reads each robot once.
@@ -19,6 +23,7 @@ import pathlib
 
 import numpy as np
 
+from ..extras import install_hint
 from ..keys import ScenarioError
 from ..models.arm import inverse_kinematics
 from .schema import TWO_LINK_START, WORKSPACE_MARGIN
@@ -49,8 +54,8 @@ def urdf_arm(section, gravity, where="arm"):
     try:
         import pinocchio  # noqa: F401 - the extra that reads URDFs
     except ImportError:
-        raise ScenarioError(f"{where}.model: \"urdf\" arms are read with pinocchio: pip install "
-                            "'teledelay[robots]'") from None
+        raise ScenarioError(f"{where}.model: \"urdf\" arms are read with pinocchio: "
+                            f"{install_hint('robots')}") from None
     if not section["urdf"]:
         raise ScenarioError(f"{where}.urdf: a URDF arm needs its robot (a file or a robot name)")
     if not section["tip"]:
@@ -60,10 +65,13 @@ def urdf_arm(section, gravity, where="arm"):
                      tuple(sorted(section["lock"].items())), section["task"], tuple(gravity))
     except ValueError as exc:
         text = str(exc)
-        head = text.split(":", 1)[0].split(" ", 1)[0]
+        before, colon, rest = text.partition(":")
+        head = before.split(" ", 1)[0]
         key = {"source": "urdf", "tip": "tip", "joints": "joints", "lock": "lock",
                "task": "task"}.get(head, "urdf")
-        detail = text.split(":", 1)[1].strip() if head == "source" and ":" in text else text
+        # "tip: no frame ..." -> "<where>.tip: no frame ...", the key not said twice
+        detail = rest.strip() if colon and before == head and head in (
+            "source", "tip", "joints", "lock", "task") else text
         raise ScenarioError(f"{where}.{key}: {detail}") from None
 
 
@@ -98,6 +106,10 @@ def resolve_arms(sc, folder=None):
                 raise ScenarioError(
                     f"simulation.gravity: the closed-form two-link arm of eq. (59) takes "
                     f"gravity along y only (its plane is x-y), got {sim['gravity']}")
+            if name == "slave" and arm.get("engine", "builtin") == "mujoco":
+                from ..engines.mujoco_slave import check_slave_arm
+
+                check_slave_arm(arm["m1"], arm["m2"], arm["l1"], arm["l2"], where=name)
             if arm["start"] is None:
                 arm["start"] = list(TWO_LINK_START)
             if len(arm["start"]) != 2:

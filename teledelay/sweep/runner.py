@@ -8,6 +8,7 @@ import pathlib
 import sys
 import time
 
+from ..extras import install_hint
 from ..keys import ScenarioError
 from ..scenario import load_scenario, to_toml
 from .pool import _run_local, _test_kill_hook
@@ -195,8 +196,8 @@ def _connect(address):
     try:
         from distributed import Client
     except ImportError:
-        raise ScenarioError("--scheduler: Dask is not installed (pip install "
-                            "'teledelay[sweep]')") from None
+        raise ScenarioError("--scheduler: Dask is not installed "
+                            f"({install_hint('sweep')})") from None
     # in a thread of its own with a hard deadline: the client's own timeout has been
     # seen to leave a connection attempt waiting for good
     import threading
