@@ -372,6 +372,12 @@ def _number_pair(text, what, low=0.0, integer=False):
     return values
 
 
+def _or_default(text, default):
+    """An ``A,B`` option as given (an empty one is refused by :func:`_number_pair`), or
+    its default when absent."""
+    return ",".join(map(str, default)) if text is None else text
+
+
 def _cmd_analyze(args):
     import math
 
@@ -400,13 +406,13 @@ def _cmd_analyze(args):
     if args.zwidth:
         for flag, value in (("--frequencies", args.frequencies), ("--count", args.count),
                             ("--amplitude", args.amplitude), ("--point", args.point),
-                            ("--settle", args.settle)):
+                            ("--settle", args.settle), ("--wait", args.wait)):
             if value is not None:
                 raise ScenarioError(f"{flag}: a transparency option, not used with --zwidth")
         _need_pyarrow()
-        kmin, kmax = _number_pair(args.ke or ",".join(map(str, DEFAULT_KE)), "--ke")
-        bmin, bmax = _number_pair(args.be or ",".join(map(str, DEFAULT_BE)), "--be")
-        nk, nb = _number_pair(args.grid or ",".join(map(str, DEFAULT_GRID)), "--grid",
+        kmin, kmax = _number_pair(_or_default(args.ke, DEFAULT_KE), "--ke")
+        bmin, bmax = _number_pair(_or_default(args.be, DEFAULT_BE), "--be")
+        nk, nb = _number_pair(_or_default(args.grid, DEFAULT_GRID), "--grid",
                               integer=True)
         if nk * nb > 10000:
             raise ScenarioError(f"--grid: {nk} x {nb} walls is more than 10000")
@@ -427,7 +433,7 @@ def _cmd_analyze(args):
                         ("--scheduler", args.scheduler)):
         if value is not None:
             raise ScenarioError(f"{flag}: a Z-width option, used only with --zwidth")
-    fmin, fmax = _number_pair(args.frequencies or ",".join(map(str, DEFAULT_FREQUENCIES)),
+    fmin, fmax = _number_pair(_or_default(args.frequencies, DEFAULT_FREQUENCIES),
                               "--frequencies")
     nyquist_tenth = 0.05 / base["simulation"]["dt"]
     if fmax > nyquist_tenth:
@@ -440,21 +446,31 @@ def _cmd_analyze(args):
     if not (math.isfinite(amplitude) and 0.0 < amplitude <= 0.05):
         raise ScenarioError(f"--amplitude: a finite number of metres in (0, 0.05], got "
                             f"{amplitude:g}")
-    if args.settle is not None and not (math.isfinite(args.settle) and args.settle > 0.0):
-        raise ScenarioError(f"--settle: a finite number of seconds above 0, got {args.settle:g}")
+    for flag, value in (("--settle", args.settle), ("--wait", args.wait)):
+        if value is not None and not (math.isfinite(value) and value > 0.0):
+            raise ScenarioError(f"{flag}: a finite number of seconds above 0, got {value:g}")
     point = args.point or "contact"
     frequencies = log_frequencies(fmin, fmax, count)
     prepared = [probe_cases(args.scenario, name, args.set, frequencies, amplitude, point,
-                            args.settle) for name in names]  # every run validated first
+                            args.settle, args.wait)
+                for name in names]  # every run validated first
     out = _check_out(_given(args.out) or pathlib.Path("runs") / (
         f"analyze-{scenario_label(base)}-{_timestamp()}"), ["transparency.csv",
                                                             "transparency.png"])
     results = [transparency(args.scenario, name, args.set, frequencies, amplitude, point,
-                            args.settle, workers=args.workers or 1, prepared=prep)
+                            args.settle, workers=args.workers or 1, prepared=prep,
+                            wait=args.wait)
                for name, prep in zip(names, prepared)]
     for res in results:
         for note in res["notes"]:
             print(f"teledelay: warning: {note}", file=sys.stderr)
+        if res["wall"] is not None:
+            x = res["pose"]["settled"]
+            print(f"{res['controller']}: contact pose master x = {x[0]:.4g} m, slave x = "
+                  f"{x[len(x) // 2]:.4g} m; second wall k_e = "
+                  f"{res['wall']['environment.ke']:g} N/m, b_e = "
+                  f"{res['wall']['environment.be']:g} N s/m at wall_x = "
+                  f"{res['wall']['environment.wall_x']:.4g} m")
         print(f"{res['controller']} ({point}): f (Hz), |Z_t|, phase (deg), |Z_e| (N s/m)")
         for f, zt, ze in zip(res["frequency"], res["zt"], res["ze"]):
             print(f"  {f:8.4g}  {abs(zt):10.4g}  {math.degrees(math.atan2(zt.imag, zt.real)):7.1f}"
@@ -566,7 +582,10 @@ def build_parser():
                    help="operating point probed (default contact)")
     p.add_argument("--settle", type=float, metavar="SECONDS",
                    help="time at the operating point before the sine starts "
-                        "(default max(10 s, 10 round trips))")
+                        "(default max(10 s, 30 round trips))")
+    p.add_argument("--wait", type=float, metavar="SECONDS",
+                   help="time from the sine's start to the measured periods, whole periods "
+                        "(default max(4 s, 40 round trips))")
     p.add_argument("--zwidth", action="store_true",
                    help="map the walls (k_e, b_e) each controller renders stably, by a sweep")
     p.add_argument("--ke", metavar="KMIN,KMAX", help="Z-width: wall stiffness range, N/m, "
