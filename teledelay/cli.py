@@ -222,8 +222,10 @@ def _cmd_plot_sweep(args):
 def _cmd_animate(args):
     from .animate import animate_run
 
-    path, frames = animate_run(args.run_dir, out=args.out, fps=args.fps)
-    print(f"wrote {path} ({frames} frames at {args.fps:g} per second)")
+    path, frames, speed = animate_run(args.run_dir, out=args.out, fps=args.fps,
+                                      progress=sys.stderr)
+    pace = "" if abs(speed - 1) < 1e-9 else f", {speed:.3g}x real time"
+    print(f"wrote {path} ({frames} frames at {args.fps:g} per second{pace})")
     return 0
 
 
@@ -519,7 +521,9 @@ def build_parser():
     p = sub.add_parser("animate", help="an animation of a run's arms, GIF or MP4")
     p.add_argument("run_dir", metavar="RUN_DIR", help="the --out folder of teledelay run")
     p.add_argument("--out", help="the file to write, .gif or .mp4 (default RUN_DIR/animation.gif)")
-    p.add_argument("--fps", type=float, default=10.0, help="frames per second (default 10)")
+    p.add_argument("--fps", type=float, default=10.0,
+                   help="frames per second of the run, 1 to 50 for a GIF, 1 to 120 for an "
+                   "MP4 (default 10; at most 600 frames, a longer run plays faster)")
     p.set_defaults(func=_cmd_animate)
     p = sub.add_parser("plot-sweep", help="stability and metric maps of a sweep")
     p.add_argument("folder", help="the --out folder of a sweep")

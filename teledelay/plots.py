@@ -14,7 +14,7 @@ import numpy as np  # noqa: E402
 
 from .scenario.resolved import scenario_label  # noqa: E402
 
-__all__ = ["plot_run", "plot_comparison", "plot_columns"]
+__all__ = ["plot_run", "run_figure", "plot_comparison", "plot_columns"]
 
 COLORS = {"master": "#1f77b4", "slave": "#d62728", "hand": "#2ca02c", "env": "#9467bd"}
 
@@ -54,11 +54,15 @@ def _positions(ax, res, title=None):
     ax.plot(t, tr["xs"], color=COLORS["slave"], label="$x_s$ (slave)", ls="--")
     ax.plot(t, tr["ym"], color=COLORS["master"], lw=0.8, alpha=0.6, label="$y_m$")
     ax.plot(t, tr["ys"], color=COLORS["slave"], lw=0.8, alpha=0.6, ls="--", label="$y_s$")
+    if "zm" in tr and "zs" in tr:  # a spatial task (xyz)
+        ax.plot(t, tr["zm"], color=COLORS["master"], lw=1.0, alpha=0.8, ls="-.",
+                label="$z_m$")
+        ax.plot(t, tr["zs"], color=COLORS["slave"], lw=1.0, alpha=0.8, ls=":", label="$z_s$")
     env = res.scenario["environment"]
     if env["model"] == "wall":
         ax.axhline(env["wall_x"], color="0.5", lw=0.8, ls=":", label="wall")
     ax.set_ylabel("position (m)")
-    ax.legend(loc="lower right", fontsize=7, ncol=3)
+    ax.legend(loc="lower right", fontsize=7, ncol=4 if "zm" in tr else 3)
     if title:
         ax.set_title(title, fontsize=9)
 
@@ -102,13 +106,21 @@ def _run_title(res):
             f"{sc['delay']['backward']:g} s, T = {sc['simulation']['dt'] * 1e3:g} ms")
 
 
-def plot_run(res, path):
-    """Positions and forces of one run against time, three panels, to ``path``."""
+def run_figure(res):
+    """The figure of :func:`plot_run` (the caller closes it)."""
     fig, axes = plt.subplots(3, 1, figsize=(7.5, 7.5), sharex=True)
     _panel_column(axes, res, _run_title(res))
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    return fig
+
+
+def plot_run(res, path):
+    """Positions and forces of one run against time, three panels, to ``path``."""
+    fig = run_figure(res)
+    try:
+        fig.savefig(path, dpi=120)
+    finally:
+        plt.close(fig)
 
 
 def plot_comparison(proposed, compared, path, title):
