@@ -102,3 +102,44 @@ def test_a_queue_of_varying_length_equals_the_direct_rollout_of_the_maps_it_hold
         held.append((k, A, b))
         if len(held) > capacity:
             held.pop(0)
+
+
+@pytest.mark.parametrize("stamped", [False, True])
+def test_maps_rewritten_in_place_and_recomposed_equal_the_direct_rollout(stamped):
+    """window_recompose after rewriting every map held (window_slot), mid-way through the
+    two stacks, as the contact estimator's re-roll does."""
+    from teledelay.controllers.predictor import window_newest, window_recompose, window_slot
+
+    rng = np.random.default_rng(11)
+    d = 9
+    A0, b0 = random_map(rng)
+    if stamped:
+        w = make_queue(d + 6)
+        queue_fill(w, A0, b0, d, -d)
+    else:
+        w = make_window(d)
+        window_fill(w, A0, b0)
+    for step in range(d + 4):  # the front and the back both hold maps
+        A, b = random_map(rng)
+        if stamped:
+            queue_push(w, A, b)
+            queue_pop_to(w, step - d + 2)
+        else:
+            window_slide(w, A, b)
+        assert np.array_equal(w.A[window_newest(w)], A)
+    held = int(queue_length(w)) if stamped else d
+    new = [random_map(rng) for _ in range(held)]
+    for off, (A, b) in enumerate(new):
+        w.A[window_slot(w, off)] = A
+        w.b[window_slot(w, off)] = b
+    window_recompose(w)
+    x, out, ref = rng.normal(size=4), np.zeros(4), np.zeros(4)
+    window_apply(w, x, out)
+    rollout(np.array([A for A, _ in new]), np.array([b for _, b in new]), x, ref)
+    assert np.max(np.abs(out - ref)) <= 1e-9 * max(np.max(np.abs(ref)), 1.0)
+    A, b = random_map(rng)  # and the window slides on from there
+    window_slide(w, A, b) if not stamped else (queue_push(w, A, b), queue_pop_to(w, 10 ** 6))
+    new = new[1:] + [(A, b)] if not stamped else [(A, b)]
+    window_apply(w, x, out)
+    rollout(np.array([A for A, _ in new]), np.array([b for _, b in new]), x, ref)
+    assert np.max(np.abs(out - ref)) <= 1e-9 * max(np.max(np.abs(ref)), 1.0)

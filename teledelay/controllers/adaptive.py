@@ -33,9 +33,10 @@ from .fictitious import (LOCAL_LAWS, make_design, master_force, master_impedance
                          slave_impedance_acceleration, slave_model_matrix, slave_pd_force)
 from .local import ACCELERATION_SOURCES, end_effector_state, local_adapt, local_torque, make_local, limit_force
 from .predictor import (make_queue, make_window, queue_fill, queue_pop_to, queue_push, window_apply,
-                        window_fill, window_slide)
-from .contact_estimator import (ESTIMATORS, contact_force, contact_point, contact_update,
-                                make_contact_estimate, used_damping, used_stiffness)
+                        window_fill, window_newest, window_recompose, window_slide, window_slot)
+from .contact_estimator import (ESTIMATORS, FORCE_SCALE, contact_force, contact_point,
+                                contact_update, make_contact_estimate, used_damping,
+                                used_stiffness)
 from .rls import make_rls, rls_update
 
 __all__ = ["SPEC", "KEYS", "SHARED_KEYS", "FORWARD", "BACKWARD", "build_slave_half",
@@ -57,7 +58,10 @@ KEYS = SHARED_KEYS + (
         "initial covariance P_0 = value * I of the robot-parameter estimators (32)-(33)",
         low=0.0, low_open=True),
     Key("environment_covariance", "float", 1000.0,
-        "initial covariance P_e,0 = value * I of the environment estimator (37)",
+        "initial covariance P_e,0 = value * I of the environment estimator (37); the "
+        "\"contact\" estimator's is value * I on its regressor in units of 0.1 mm and "
+        "0.1 mm/s from the first contact (in m and m/s from x = 0 it biased walls of "
+        "100 N/m and stiffer for tens of seconds: docs/derivation.md, section 5)",
         low=0.0, low_open=True),
     Key("acceleration", "str", "sensor",
         "acceleration used by the adaptation: an ideal accelerometer, or the difference "
@@ -77,6 +81,19 @@ KEYS = SHARED_KEYS + (
 )
 
 MAX_LOGGED_PARAMETERS = 12  # robot-parameter estimates are logged when there are at most this many
+
+REBUILD_FRACTION = 0.05
+"""The change of the ``"contact"`` estimate that makes the master re-roll its predictor's
+window (``docs/derivation.md``, section 4): a relative change of ``k_hat`` (or of ``b_hat``,
+on the scale of ``max(b_hat, k_hat dt)``) since the window was last built, or a move of the
+contact point that changes the estimated force at a position by this fraction of
+``contact_estimator.FORCE_SCALE``. In contact the force the master renders is the learnt
+stiffness on the penetration the window's maps predict, which they predict with the
+stiffness they were built with: maps a fraction ``f`` stiffer or softer than the estimate
+render a force off by about ``f``, so the window is kept within 5 % of the estimate (at
+most about twice that between rebuilds, the maps pushed since carrying estimates in
+between). Each rebuild costs ``d`` map evaluations and products; the estimate settles, so
+they are rare (counted in the master's ``predictor_rebuilds``)."""
 
 
 def FORWARD(l):  # noqa: N802 - a declaration, named like the constant it stands for
@@ -125,22 +142,31 @@ AdaptiveMasterParams = namedtuple("AdaptiveMasterParams", ["local", "design", "f
 AdaptiveMasterState = namedtuple(
     "AdaptiveMasterState",
     ["local", "env", "window", "chi_m", "chi_pred", "fe_hat", "fh_target", "xdd", "A", "b",
-     "Y_env", "last_rx", "v", "wall", "th_env", "offset"],
+     "Y_env", "last_rx", "v", "wall", "th_env", "offset", "inputs", "built", "rebuilds",
+     "stale", "roll", "roll_next", "jump", "fade"],
 )
+AdaptiveMasterState.__doc__ = """The master's state. For the ``"contact"`` estimator only:
+inputs (capacity, 2l): the ``chi_m`` each map held was built from, in the window's ring
+slots (one row for the paper's estimator, never used); built (3,): ``[k, b, -k x_c]`` (as
+used) the window was last re-rolled with; rebuilds (1,) int: the re-rolls so far; stale
+(1,) int: the estimate moved materially since; roll, roll_next (2l,): workspace; jump
+(2l,): the prediction before the last re-roll minus after it, faded out of the master
+law's state over fade = [samples left, samples in all] (the window's length)."""
 
 
 def master_signals(l, p, estimator="paper"):
     axes = task_axes(l)
     return (tuple(f"fe_hat_{a}" for a in axes) + tuple(f"{a}s_pred" for a in axes)
-            + ("ke_hat", "be_hat") + (("xc_hat",) if estimator == "contact" else ())
+            + ("ke_hat", "be_hat")
+            + (("xc_hat", "predictor_rebuilds") if estimator == "contact" else ())
             + parameter_signals("theta_m", p))
 
 
 @kernel
-def _environment_model_map(p, s, th):
+def _environment_model_map(p, chi_m, th, offset, A, b):
     """``A = Phi - Gamma R^-1 (Theta_s + Theta_e_hat)``,
     ``b = Gamma R^-1 (Theta_s chi_m - f_offset)`` (43); ``th`` is vec(Theta_e_hat),
-    row-major l x 2l, and ``s.offset`` the estimate's force offset (zero for the
+    row-major l x 2l, and ``offset`` the estimate's force offset (zero for the
     paper's linear estimate)."""
     d = p.design
     N = d.Phi.shape[0]
@@ -151,13 +177,88 @@ def _environment_model_map(p, s, th):
             acc = d.Phi[i, j]
             for c in range(L):
                 acc -= d.Gamma_Rinv[i, c] * (d.Theta_s[c, j] + th[N * c + j])
-            s.A[i, j] = acc
+            A[i, j] = acc
             for c in range(L):
-                bi += d.Gamma_Rinv[i, c] * d.Theta_s[c, j] * s.chi_m[j]
+                bi += d.Gamma_Rinv[i, c] * d.Theta_s[c, j] * chi_m[j]
         if p.contact:
             for c in range(L):
-                bi -= d.Gamma_Rinv[i, c] * s.offset[c]
-        s.b[i] = bi
+                bi -= d.Gamma_Rinv[i, c] * offset[c]
+        b[i] = bi
+
+
+@kernel
+def _relative_change(now, then, floor):
+    """``|now - then| / max(|now|, |then|, floor)`` (0 when all three are 0)."""
+    scale = max(abs(now), abs(then), floor)
+    return abs(now - then) / scale if scale > 0.0 else 0.0
+
+
+@kernel
+def _estimate_moved(p, s):
+    """Whether the contact estimate moved by more than REBUILD_FRACTION since the window
+    was last built (``s.built``)."""
+    k = used_stiffness(s.wall)
+    k0 = s.built[0]
+    if _relative_change(k, k0, 0.0) > REBUILD_FRACTION:
+        return True
+    if k == 0.0:  # no wall, then or now: nothing else is rendered
+        return False
+    if _relative_change(used_damping(s.wall), s.built[1], k * p.design.dt) > REBUILD_FRACTION:
+        return True
+    # the contact point: the estimated force at a position moves by k (x_c - x_c,built)
+    return abs((s.wall.theta[2] / k - s.built[2] / k0) * k) > REBUILD_FRACTION * FORCE_SCALE
+
+
+@kernel
+def _contact_choice(p, s, x, xd):
+    """The map's environment at the slave state ``(x, xd)``: the wall where the estimate
+    has it in contact, free space elsewhere (into ``s.th_env``, ``s.offset``)."""
+    L = s.offset.shape[0]
+    inside = contact_force(s.wall, x, xd) > 0.0
+    s.th_env[0] = used_stiffness(s.wall) if inside else 0.0
+    s.th_env[L] = used_damping(s.wall) if inside else 0.0
+    s.offset[0] = s.wall.theta[2] if inside else 0.0
+    return inside
+
+
+@kernel
+def _reroll_window(p, s, chi_s):
+    """Rebuild every map held with the current contact estimate, from its stored input
+    ``chi_m``, along the prediction from the held packet ``chi_s`` (each map with the
+    estimate's contact choice at the state it is applied to), and recompose the window."""
+    w = s.window
+    L = s.offset.shape[0]
+    N = 2 * L
+    x, nxt = s.roll, s.roll_next
+    # the prediction the master law would have used this sample, before the re-roll
+    window_apply(w, chi_s, nxt)
+    r = s.fade[0] / s.fade[1] if s.fade[0] > 0 else 0.0
+    for j in range(N):
+        s.jump[j] = nxt[j] + r * s.jump[j]
+        x[j] = chi_s[j]
+    held = w.ctr[1] + w.ctr[2]
+    for off in range(held):
+        pos = window_slot(w, off)
+        _contact_choice(p, s, x[0], x[L])
+        _environment_model_map(p, s.inputs[pos], s.th_env, s.offset, w.A[pos], w.b[pos])
+        for i in range(N):
+            acc = w.b[pos, i]
+            for j in range(N):
+                acc += w.A[pos, i, j] * x[j]
+            nxt[i] = acc
+        for i in range(N):
+            x[i] = nxt[i]
+    window_recompose(w)
+    window_apply(w, chi_s, nxt)
+    for j in range(N):
+        s.jump[j] -= nxt[j]
+    s.fade[0] = held
+    s.fade[1] = held
+    s.built[0] = used_stiffness(s.wall)
+    s.built[1] = used_damping(s.wall)
+    s.built[2] = s.wall.theta[2] if s.built[0] > 0.0 else 0.0
+    s.stale[0] = 0
+    s.rebuilds[0] += 1
 
 
 @kernel
@@ -196,6 +297,8 @@ def adaptive_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
             f_normal = rx[p.rx.f_e]
             if f_normal > 0.0:
                 contact_update(s.wall, chi_s[0], chi_s[L], f_normal, p.forgetting)
+                if _estimate_moved(p, s):
+                    s.stale[0] = 1
         else:
             Y = s.Y_env
             for c in range(L):                                   # Y = kron(I_l, chi_s,k-d2^T)
@@ -204,17 +307,20 @@ def adaptive_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
             rls_update(s.env, Y, rx[p.rx.f_e:p.rx.f_e + L])      # (36), (37)
     if p.use_stamps:  # the maps from the one the slave used at the packet's stamp on
         queue_pop_to(s.window, rx_step - p.forward_steps)
+    if p.contact and s.stale[0] != 0:  # one model over the horizon (section 4)
+        _reroll_window(p, s, chi_s)
     window_apply(s.window, chi_s, s.chi_pred)                    # (45), D6-D8
     if p.contact:
         # f_e_hat = k (x - x_c) + b xd on the predicted state when it is in contact,
         # else nothing; the newest map carries the same choice (Theta_e, offset)
         th = s.th_env
-        f_normal = contact_force(s.wall, s.chi_pred[0], s.chi_pred[L])
-        inside = f_normal > 0.0
-        th[0] = used_stiffness(s.wall) if inside else 0.0
-        th[L] = used_damping(s.wall) if inside else 0.0
-        s.offset[0] = s.wall.theta[2] if inside else 0.0
-        s.fe_hat[0] = f_normal
+        s.fe_hat[0] = contact_force(s.wall, s.chi_pred[0], s.chi_pred[L])
+        _contact_choice(p, s, s.chi_pred[0], s.chi_pred[L])
+        if s.fade[0] > 0:  # a re-roll's jump, faded out of the master law (section 4)
+            r = s.fade[0] / s.fade[1]
+            for j in range(N):
+                s.chi_pred[j] += r * s.jump[j]
+            s.fade[0] -= 1
     else:
         th = s.env.theta
         for i in range(L):                                       # (34)
@@ -223,11 +329,15 @@ def adaptive_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
                 acc += th[N * i + j] * s.chi_pred[j]
             s.fe_hat[i] = acc
     master_command(p, s, q, qd, f_h, tau, force, log)            # (46), (13), (26)
-    _environment_model_map(p, s, th)                             # (43)
+    _environment_model_map(p, s.chi_m, th, s.offset, s.A, s.b)   # (43)
     if p.use_stamps:
         queue_push(s.window, s.A, s.b)
     else:
         window_slide(s.window, s.A, s.b)
+    if p.contact:  # the map's input, for a re-roll
+        newest = window_newest(s.window)
+        for j in range(N):
+            s.inputs[newest, j] = s.chi_m[j]
     for j in range(N):
         tx[j] = s.chi_m[j]
     after = N + 2
@@ -235,7 +345,8 @@ def adaptive_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
         log[N] = s.wall.theta[0]      # k_e, b_e and the contact point along x
         log[N + 1] = s.wall.theta[1]
         log[N + 2] = contact_point(s.wall)
-        after = N + 3
+        log[N + 3] = s.rebuilds[0]
+        after = N + 4
     else:
         log[N] = th[0]      # k_e along x: Theta_e[0, 0]
         log[N + 1] = th[L]  # b_e along x: Theta_e[0, l]
@@ -278,11 +389,16 @@ def build_master_half(setup):
                                   int(estimator == "contact"),
                                   float(g.get("environment_forgetting", 1.0)))
     z = np.zeros
+    # the maps' inputs for a re-roll of the window: the contact estimator's only (before
+    # the run they are the rest maps' chi_m = 0)
+    slots = window.A.shape[0] if estimator == "contact" else 1
     state = AdaptiveMasterState(ls, env, window, z(2 * l), z(2 * l), z(l), z(l), z(l),
                                 z((2 * l, 2 * l)), z(2 * l), z((l, 2 * l * l)),
                                 np.full(1, -1, dtype=np.int64), z(l),
                                 make_contact_estimate(g["environment_covariance"]),
-                                z(2 * l * l), z(l))
+                                z(2 * l * l), z(l), z((slots, 2 * l)), z(3),
+                                np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64),
+                                z(2 * l), z(2 * l), z(2 * l), np.zeros(2, dtype=np.int64))
     return ControllerHalf("master", params, state, sends=FORWARD(l), receives=BACKWARD(l),
                           n=arm.n, l=l, signals=signals)
 

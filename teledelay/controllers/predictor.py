@@ -22,6 +22,12 @@ samples the newer part is turned into suffix compositions (``d`` products). The
 cost per sample is therefore constant on average, whatever the delay, and no map is
 ever inverted. :func:`rollout` is the direct ``O(d)`` evaluation, kept as reference.
 
+A user that rewrites the maps held in place (the ``"contact"`` estimator re-rolls its
+window when its estimate changes materially, ``docs/derivation.md``, section 4) finds
+them with :func:`window_slot` and recomposes them with :func:`window_recompose`: the
+rebuild of the suffix compositions the slide and the pop use, over all the maps held
+(``d`` products), the same for the fixed window and the stamped queue.
+
 With the packets' stamps (``controller.use_stamps``) the window's length follows the
 age of the packet held: the maps from the sample the packet was sent at on. The same
 queue then pushes one map per sample and pops from the front as many as the newer
@@ -43,7 +49,7 @@ from .._jit import allocating_kernel, inline_kernel, kernel
 
 __all__ = ["AffineWindow", "make_window", "window_fill", "window_slide", "window_apply",
            "rollout", "make_queue", "queue_fill", "queue_push", "queue_pop_to", "queue_length",
-           "queue_front"]
+           "queue_front", "window_newest", "window_slot", "window_recompose"]
 
 AffineWindow = namedtuple("AffineWindow", ["A", "b", "FA", "Fb", "BA", "Bb", "ctr", "tmpA",
                                            "tmpb"])
@@ -180,6 +186,28 @@ def window_apply(w, x, out):
         for j in range(n):
             acc += w.BA[i, j] * y[j]
         out[i] = acc
+
+
+@kernel
+def window_slot(w, off):
+    """The ring slot of the ``off``-th map held, oldest first (window or queue)."""
+    return (w.ctr[_START] + off) % w.A.shape[0]
+
+
+@kernel
+def window_newest(w):
+    """The ring slot of the newest map held (window or queue)."""
+    return (w.ctr[_START] + w.ctr[_FRONT] + w.ctr[_BACK] - 1) % w.A.shape[0]
+
+
+@kernel
+def window_recompose(w):
+    """Recompose all the maps held after they were rewritten in place (window or queue):
+    they all become the front's suffix compositions, the back is emptied; one product
+    per map, the rebuild the slide and the pop use."""
+    w.ctr[_BACK] = w.ctr[_FRONT] + w.ctr[_BACK]
+    w.ctr[_FRONT] = 0
+    _rebuild_front(w)
 
 
 # --------------------------------------------------------------------------- variable length
