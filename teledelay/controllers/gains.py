@@ -11,9 +11,11 @@ from ..keys import Key
 
 __all__ = ["SLAVE_STIFFNESS", "SLAVE_DAMPING", "FORCE_SCALE", "FORCE_FILTER", "GRAVITY",
            "MASTER_DAMPING", "ASSUMED_FORWARD", "ASSUMED_BACKWARD", "ASSUMED_DELAYS",
-           "POSTURE_STIFFNESS", "POSTURE_DAMPING", "POSTURE", "GRAVITY_MODELS"]
+           "POSTURE_STIFFNESS", "POSTURE_DAMPING", "POSTURE", "GRAVITY_MODELS",
+           "POSTURE_LAWS", "POSTURE_LAW", "POSTURE_ENERGY", "CLASSICAL_POSTURE"]
 
 GRAVITY_MODELS = ("exact", "model")
+POSTURE_LAWS = ("passive", "euclidean")
 
 SLAVE_STIFFNESS = Key("slave_stiffness", "float", 20.0,
                       "K_s of the slave's PD on the delayed master state (17), N/m",
@@ -45,3 +47,16 @@ POSTURE_STIFFNESS = Key("posture_stiffness", "float", 25.0,
 POSTURE_DAMPING = Key("posture_damping", "float", 10.0,
                       "K_d of the null-space posture PD of a redundant arm, 1/s", low=0.0)
 POSTURE = (POSTURE_STIFFNESS, POSTURE_DAMPING)
+# The classical schemes' posture torque (controllers/local.py, posture_torque;
+# docs/derivation.md, section 9). The proposed scheme's local law does not use them.
+POSTURE_LAW = Key("posture_law", "str", "passive",
+                  "posture torque of a redundant arm under a classical scheme: 'passive', "
+                  "projected with the model's dynamically consistent null-space projector, "
+                  "its spring fed by an energy tank (passive whatever the model); "
+                  "'euclidean', the pseudo-inverse projection (no passivity)",
+                  choices=POSTURE_LAWS)
+POSTURE_ENERGY = Key("posture_energy", "float", 1.0,
+                     "capacity and initial level of the passive posture law's energy tank, "
+                     "J: the most energy the posture term can ever give the arm (inf: no "
+                     "tank, no guarantee)", low=0.0)
+CLASSICAL_POSTURE = (*POSTURE, POSTURE_LAW, POSTURE_ENERGY)

@@ -47,22 +47,26 @@ from collections import namedtuple
 import numpy as np
 
 from .._jit import kernel
-from ..linalg import solve_square, task_to_joint
-from ..models.arms import arm_dimensions, arm_kinematics, arm_regressor, copy_arm
-from .gains import GRAVITY_MODELS
+from ..linalg import solve_spd_rows, solve_square, task_to_joint
+from ..models.arms import (arm_dimensions, arm_kinematics, arm_mass_matrix, arm_regressor,
+                           copy_arm)
+from .gains import GRAVITY_MODELS, POSTURE_LAWS
 from .rls import make_rls, rls_update
 
 __all__ = ["LocalParams", "LocalState", "ACCELERATION_SOURCES", "make_local",
            "end_effector_state", "local_adapt", "local_torque", "GRAVITY_MODELS",
            "gravity_parameters", "make_kinematics", "gravity_compensated_torque",
-           "limit_force"]
+           "posture_torque", "limit_force", "POSTURE_LAWS"]
 
 ACCELERATION_SOURCES = ("sensor", "difference")
 _SENSOR, _DIFFERENCE = range(len(ACCELERATION_SOURCES))
+_PASSIVE, _EUCLIDEAN = (POSTURE_LAWS.index(name) for name in ("passive", "euclidean"))
+TANK_RAMP = 0.1  # the passive posture spring fades out over the tank's lowest tenth (9.5)
 
 LocalParams = namedtuple("LocalParams",
                          ["arm", "x0", "ext_sign", "adapt", "acceleration", "dt", "posture",
-                          "posture_stiffness", "posture_damping", "max_force"])
+                          "posture_stiffness", "posture_damping", "max_force",
+                          "posture_law", "posture_energy"])
 LocalParams.__doc__ = """Kinematics the controller knows and how it adapts.
 
 arm : the arm model (:mod:`teledelay.models.arms`; kinematics are known, only the
@@ -76,23 +80,39 @@ posture : (n,) joint angles the redundant motion is pulled to
 posture_stiffness, posture_damping : K_p (1/s^2), K_d (1/s) of the null-space PD
 max_force : the device limit on the norm of the commanded end-effector force, N
     (``inf``: none); see :func:`limit_force`
+posture_law : index into POSTURE_LAWS, the classical schemes' posture torque
+    (:func:`posture_torque`; the local law (9)-(10) ignores it)
+posture_energy : capacity and initial level of the passive posture law's tank, J
 """
 
 LocalState = namedtuple("LocalState", ["est", "prev_q", "prev_qd", "prev_tau", "prev_f",
                                        "prev_J", "has_prev", "J", "Y", "y", "qdd", "jd", "r",
                                        "qdd_null", "JJt", "lam", "work", "grav", "zero",
-                                       "saturated"])
+                                       "saturated", "tank", "tau_null", "q_null", "has_null",
+                                       "Mhat", "JMinv", "chol"])
 LocalState.__doc__ = """est: the RLS of ``theta``; prev_*: q, qd, tau, f_ext of the last
 sample and its Jacobian; has_prev: (1,) int; J (l, n), Y (n, p), y (n,) and the rest:
-workspace; saturated: (1,) int, the samples whose commanded force was limited."""
+workspace; saturated: (1,) int, the samples whose commanded force was limited; tank (1,):
+the passive posture law's stored energy ``T_k``, J; tau_null, q_null (n,): the posture
+torque held over the last period and the joints it started from; has_null: (1,) int;
+Mhat (n, n), JMinv (l, n), chol (n, n): workspace of :func:`posture_torque`."""
 
 
 def make_local(arm, x0, ext_sign, theta0, covariance, adapt=True, acceleration="sensor",
                dt=1e-3, posture=None, posture_stiffness=0.0, posture_damping=0.0,
-               max_force=math.inf):
-    """Parameters and initial state of one local controller on ``arm``."""
+               max_force=math.inf, posture_law="passive", posture_energy=1.0):
+    """Parameters and initial state of one local controller on ``arm``.
+
+    ``posture_law`` and ``posture_energy`` choose the classical schemes' posture torque
+    (:func:`posture_torque`; ``controller.posture_law``, ``posture_energy``); the local
+    law (9)-(10) of the proposed scheme does not use them.
+    """
     if acceleration not in ACCELERATION_SOURCES:
         raise ValueError(f"acceleration must be one of {', '.join(ACCELERATION_SOURCES)}")
+    if posture_law not in POSTURE_LAWS:
+        raise ValueError(f"posture_law must be one of {', '.join(POSTURE_LAWS)}")
+    if not float(posture_energy) >= 0.0:
+        raise ValueError(f"posture_energy must be >= 0 (inf: no tank), got {posture_energy}")
     if not float(max_force) > 0.0:
         raise ValueError(f"max_force must be > 0 (inf for none), got {max_force}")
     n, l, p = arm_dimensions(arm)
@@ -101,13 +121,15 @@ def make_local(arm, x0, ext_sign, theta0, covariance, adapt=True, acceleration="
                          float(ext_sign), int(bool(adapt)),
                          ACCELERATION_SOURCES.index(acceleration), float(dt),
                          np.ascontiguousarray(posture.reshape(n)), float(posture_stiffness),
-                         float(posture_damping), float(max_force))
+                         float(posture_damping), float(max_force),
+                         POSTURE_LAWS.index(posture_law), float(posture_energy))
     z = np.zeros
     state = LocalState(make_rls(theta0, covariance, outputs=n), z(n), z(n), z(n), z(l),
                        z((l, n)), np.zeros(1, dtype=np.int64), z((l, n)), z((n, p)), z(n), z(n),
                        z(l),
                        z(l), z(n), z((l, l)), z(l), z((l, l + 1)), z(n), z(n),
-                       np.zeros(1, dtype=np.int64))
+                       np.zeros(1, dtype=np.int64), np.full(1, float(posture_energy)), z(n),
+                       z(n), np.zeros(1, dtype=np.int64), z((n, n)), z((l, n)), z((n, n)))
     return params, state
 
 
@@ -236,12 +258,29 @@ def gravity_parameters(arm, which):
     return np.array(arm.theta_base if which == "exact" else arm.theta_model, dtype=np.float64)
 
 
-def make_kinematics(arm, dt, posture_stiffness=0.0, posture_damping=0.0):
+def make_kinematics(arm, dt, posture_stiffness=0.0, posture_damping=0.0,
+                    posture_law="passive", posture_energy=1.0):
     """Local parameters and state for a scheme that only needs ``chi``, ``J`` and ``g``
-    (and the arm's device limit ``arm.max_force``)."""
+    (and the arm's device limit ``arm.max_force``).
+
+    Parameters
+    ----------
+    arm : ArmSetup
+        The arm (its model, start, posture and device limit).
+    dt : float
+        The sampling period, s.
+    posture_stiffness, posture_damping : float
+        ``K_p`` (1/s^2) and ``K_d`` (1/s) of the posture term of a redundant arm.
+    posture_law : {"passive", "euclidean"}
+        The posture torque (:func:`posture_torque`; docs/derivation.md, section 9).
+    posture_energy : float
+        Capacity and initial level ``T_bar`` of the passive law's tank, J (``inf``: no
+        tank, the spring always on and the guarantee lost).
+    """
     return make_local(arm.model, arm.x0, 0.0, arm.theta_model, 1.0, adapt=False, dt=dt,
                       posture=arm.posture, posture_stiffness=posture_stiffness,
-                      posture_damping=posture_damping, max_force=arm.max_force)
+                      posture_damping=posture_damping, max_force=arm.max_force,
+                      posture_law=posture_law, posture_energy=posture_energy)
 
 
 @kernel
@@ -249,12 +288,9 @@ def gravity_compensated_torque(lp, ls, theta_g, q, qd, f, tau):
     """``tau = g(q) + J^T f`` (+ the null-space posture torque of a redundant arm).
 
     Gravity from the regressor at rest, ``g(q) = Y(q, 0, 0) theta_g``. Call after
-    :func:`end_effector_state` (``J(q)`` in ``ls.J``). For ``n > l`` the posture PD is
-    projected where the local law projects it, on accelerations, and then made a torque
-    by the model's mass matrix: ``M (I - J^+ J) qdd_posture`` (``M qdd = Y(q, 0, qdd)
-    theta - g``). With the model right, it gives the tip no acceleration
-    (``J M^-1 M (I - J^+ J) = 0``); a torque-space projector ``(I - J^T J^+T) M`` would
-    not (it is not dynamically consistent; docs/derivation.md, section 9).
+    :func:`end_effector_state` (``J(q)`` in ``ls.J``) and once per control sample (the
+    passive posture law keeps its energy account from one call to the next). For
+    ``n > l`` the posture torque of :func:`posture_torque` is added.
     """
     J = ls.J
     n = q.shape[0]
@@ -271,8 +307,53 @@ def gravity_compensated_torque(lp, ls, theta_g, q, qd, f, tau):
             acc += J[r, i] * f[r]
         tau[i] = acc
     if n > l:
+        posture_torque(lp, ls, theta_g, q, qd, tau)
+
+
+@kernel
+def _model_mass_matrix(lp, theta_g, q, out):
+    """``out = M_hat(q)``, the mass matrix of ``theta_g``: the one of the regressor,
+    ``M_hat e_j = Y(q, 0, e_j) theta_g - g(q)``, in one pass (the arm's closed form, or
+    the chain's CRBA on the full vector with the base parameters ``theta_g``), exactly
+    symmetric (the damper's sign, (9.4))."""
+    arm_mass_matrix(lp.arm, theta_g, q, out)
+
+
+@kernel
+def posture_torque(lp, ls, theta_g, q, qd, tau):
+    """Add the posture torque ``tau_0`` of a redundant arm (``n > l``) to ``tau``.
+
+    ``lp.posture_law`` (docs/derivation.md, section 9):
+
+    ``"passive"`` (the default)
+        ``tau_0 = W_hat a``, ``a = beta K_p (I - J^+ J) (q_p - q) - K_d qd`` (9.1)-(9.2),
+        ``W_hat = M_hat - J^T Lambda_hat J = N_hat^T M_hat``, ``Lambda_hat = (J M_hat^-1
+        J^T)^-1``, ``N_hat^T = I - J^T Lambda_hat J M_hat^-1`` the dynamically consistent
+        null-space projector of the model: the same rest postures as ``"euclidean"``
+        (``(I - J^+ J)(q_p - q) = 0``), but ``W_hat`` is symmetric positive
+        semi-definite, so the damper dissipates for any model (9.4). The spring has no
+        storage function; the whole term draws on a tank ``T`` (J) that books the
+        energy it gives the arm over each period, ``T_k+1 = min(T_bar, T_k - tau_0,k^T
+        (q_k+1 - q_k))`` (9.6), and the spring fades out, ``beta = min(1, T / (0.1
+        T_bar))`` (9.5), as the tank empties: the term never gives the arm more than
+        ``T_bar`` (9.7).
+    ``"euclidean"``
+        ``tau_0 = M_hat (I - J^+ J) (K_p (q_p - q) - K_d qd)`` (9.8), ``J^+ = J^T (J
+        J^T)^-1``: the posture acceleration nearest in the Euclidean norm, made a torque
+        by the model's mass matrix; it leaves the tip alone like the other but its
+        power, damper included, has no sign.
+
+    Both give the tip no acceleration when ``M_hat`` is the arm's mass matrix up to a
+    factor, ``J M^-1 tau_0 = 0`` (9.3). ``ls.grav`` must hold ``g(q)``, ``ls.J`` ``J(q)``.
+    """
+    J = ls.J
+    n = q.shape[0]
+    l = J.shape[0]
+    p = theta_g.shape[0]
+    zero = ls.zero
+    if lp.posture_law == _EUCLIDEAN:
         posture_acceleration(lp, q, qd, ls.qdd_null)
-        # (I - J^+ J) qdd_posture, J^+ = J^T (J J^T)^-1
+        # (I - J^+ J) qdd_posture, J^+ = J^T (J J^T)^-1                        (9.8)
         for r in range(l):
             acc = 0.0
             for i in range(n):
@@ -296,3 +377,64 @@ def gravity_compensated_torque(lp, ls, theta_g, q, qd, f, tau):
             for j in range(p):
                 acc += ls.Y[i, j] * theta_g[j]
             tau[i] += acc
+        return
+    # ------------------------------------------------------------------ "passive"
+    if lp.posture_stiffness == 0.0 and lp.posture_damping == 0.0:
+        return  # no posture term (nothing given, nothing booked)
+    cap = lp.posture_energy
+    tank = ls.tank
+    if ls.has_null[0] == 1:  # the energy the torque held over the last period gave  (9.6)
+        given = 0.0
+        for i in range(n):
+            given += ls.tau_null[i] * (q[i] - ls.q_null[i])
+        tank[0] = min(cap, tank[0] - given)
+    if not cap < math.inf:
+        beta = 1.0
+    elif tank[0] <= 0.0:
+        beta = 0.0
+    else:
+        beta = min(1.0, tank[0] / (TANK_RAMP * cap))  # (9.5)
+    _model_mass_matrix(lp, theta_g, q, ls.Mhat)
+    # a = beta K_p (I - J^+ J)(q_p - q) - K_d qd,  J^+ = J^T (J J^T)^-1          (9.1)
+    a = ls.qdd_null
+    for i in range(n):
+        a[i] = lp.posture[i] - q[i]
+    for r in range(l):
+        acc = 0.0
+        for i in range(n):
+            acc += J[r, i] * a[i]
+        ls.r[r] = acc
+        for c in range(l):
+            acc = 0.0
+            for i in range(n):
+                acc += J[r, i] * J[c, i]
+            ls.JJt[r, c] = acc
+    solve_square(ls.JJt, ls.r, ls.lam, ls.work)
+    for i in range(n):
+        acc = a[i]
+        for r in range(l):
+            acc -= J[r, i] * ls.lam[r]
+        a[i] = beta * lp.posture_stiffness * acc - lp.posture_damping * qd[i]
+    # tau_0 = W_hat a = M_hat a - J^T (J M_hat^-1 J^T)^-1 J a                   (9.2)
+    solve_spd_rows(ls.Mhat, J, ls.JMinv, ls.chol)  # J M_hat^-1 (M_hat symmetric)
+    for r in range(l):
+        for c in range(l):
+            acc = 0.0
+            for i in range(n):
+                acc += ls.JMinv[r, i] * J[c, i]
+            ls.JJt[r, c] = acc
+        acc = 0.0
+        for i in range(n):
+            acc += J[r, i] * a[i]
+        ls.r[r] = acc
+    solve_square(ls.JJt, ls.r, ls.lam, ls.work)
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += ls.Mhat[i, j] * a[j]
+        for r in range(l):
+            acc -= J[r, i] * ls.lam[r]
+        ls.tau_null[i] = acc
+        ls.q_null[i] = q[i]
+        tau[i] += acc
+    ls.has_null[0] = 1

@@ -57,7 +57,7 @@ KEYS = (
         "(joint)", low=0.0),
     Key("space", "str", "task", "where the coupling acts", choices=SPACES),
     gains.GRAVITY,
-    *gains.POSTURE,
+    *gains.CLASSICAL_POSTURE,
 )
 
 PDDampingParams = namedtuple("PDDampingParams", ["local", "theta_g", "stiffness", "damping",
@@ -174,7 +174,8 @@ def _half(side, setup, arm, sign):
     if joint and (setup.master.n != setup.slave.n or arm.n != l):
         raise ValueError("controller.space: \"joint\" couples the joints one to one; it needs "
                          "two arms with as many joints as task coordinates")
-    lp, ls = make_kinematics(arm, setup.dt, g["posture_stiffness"], g["posture_damping"])
+    lp, ls = make_kinematics(arm, setup.dt, g["posture_stiffness"], g["posture_damping"],
+                             posture_law=g["posture_law"], posture_energy=g["posture_energy"])
     other = "slave" if side == "master" else "master"
     sends = packet(g["space"], arm.n, l, side)
     receives = packet(g["space"], arm.n, l, other)

@@ -30,7 +30,8 @@ from .local import end_effector_state, gravity_compensated_torque, gravity_param
 __all__ = ["SPEC", "KEYS", "SLAVE_KEYS", "FORWARD", "BACKWARD", "slave_pd_force",
            "master_display_force", "make_params"]
 
-SLAVE_KEYS = (gains.SLAVE_STIFFNESS, gains.SLAVE_DAMPING, gains.GRAVITY, *gains.POSTURE)
+SLAVE_KEYS = (gains.SLAVE_STIFFNESS, gains.SLAVE_DAMPING, gains.GRAVITY,
+              *gains.CLASSICAL_POSTURE)
 KEYS = SLAVE_KEYS + (gains.MASTER_DAMPING, gains.FORCE_SCALE)
 
 
@@ -100,7 +101,8 @@ def make_params(setup, side, receives):
     """Parameters of one position-force half (used by ``tdpa`` and ``smith`` too)."""
     g = setup.gains
     arm = setup.master if side == "master" else setup.slave
-    lp, ls = make_kinematics(arm, setup.dt, g["posture_stiffness"], g["posture_damping"])
+    lp, ls = make_kinematics(arm, setup.dt, g["posture_stiffness"], g["posture_damping"],
+                             posture_law=g["posture_law"], posture_energy=g["posture_energy"])
     rx = receives.offsets(f"{side.capitalize()}ReceivesOffsets")
     if side == "master":
         params = PositionForceParams(lp, gravity_parameters(arm, g["gravity"]), 0.0,

@@ -30,7 +30,7 @@ from .local import end_effector_state, gravity_compensated_torque, gravity_param
 __all__ = ["SPEC", "FORWARD", "BACKWARD"]
 
 KEYS = (gains.SLAVE_STIFFNESS, gains.SLAVE_DAMPING, gains.MASTER_DAMPING, gains.GRAVITY,
-        *gains.POSTURE)
+        *gains.CLASSICAL_POSTURE)
 
 
 def FORWARD(l):  # noqa: N802 - a declaration
@@ -81,7 +81,8 @@ def _half(setup, side):
     arm = setup.master if side == "master" else setup.slave
     sends, receives = ((FORWARD(l), BACKWARD(l)) if side == "master"
                        else (BACKWARD(l), FORWARD(l)))
-    lp, ls = make_kinematics(arm, setup.dt, g["posture_stiffness"], g["posture_damping"])
+    lp, ls = make_kinematics(arm, setup.dt, g["posture_stiffness"], g["posture_damping"],
+                             posture_law=g["posture_law"], posture_energy=g["posture_energy"])
     # both packets hold one field; the kernel reads it as "chi" whichever side it is on
     rx = named_offsets("CouplingOffsets", {"chi": receives.offset(next(iter(receives)))})
     params = CouplingParams(lp, gravity_parameters(arm, g["gravity"]),

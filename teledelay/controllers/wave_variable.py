@@ -50,7 +50,7 @@ KEYS = (
     Key("drift_gain", "float", 0.0, "lambda of the position drift correction, 1/s (0: off)",
         low=0.0),
     gains.GRAVITY,
-    *gains.POSTURE,
+    *gains.CLASSICAL_POSTURE,
 )
 
 
@@ -155,7 +155,8 @@ def build(setup):
     l = setup.l
     halves = []
     for side, arm in (("master", setup.master), ("slave", setup.slave)):
-        lp, ls = make_kinematics(arm, setup.dt, g["posture_stiffness"], g["posture_damping"])
+        lp, ls = make_kinematics(arm, setup.dt, g["posture_stiffness"], g["posture_damping"],
+                                 posture_law=g["posture_law"], posture_energy=g["posture_energy"])
         receives = BACKWARD(l) if side == "master" else FORWARD(l)
         params = WaveParams(lp, gravity_parameters(arm, g["gravity"]), float(g["wave_impedance"]),
                             float(g["slave_stiffness"]), float(g["slave_damping"]),

@@ -28,6 +28,10 @@ each controller half) its own instance (:func:`copy_arm`).
     ``arm_hand`` and ``arm_drift`` together (one pass over a chain);
 ``arm_regressor(arm, q, qd, qdd, out)``
     the regressor (n, p) of the controllers' parameters, ``Y theta_hat`` the torque;
+``arm_mass_matrix(arm, theta, q, out)``
+    the mass matrix ``M(q)`` (n, n) of the controllers' parameters ``theta`` (p,), the
+    one ``Y(q, 0, qdd) theta - g(q) = M(q) qdd`` of the regressor, in one pass: the
+    closed form of the two-link arm, the chain's CRBA on ``base_to_full(theta)``;
 ``arm_plant_accel(arm, theta, q, qd, tau, sign, f, J, qdd)``
     the plant's ``qdd = M^-1 (tau + sign J^T f - C qd - g)`` with the true parameters
     ``theta``; call it after ``arm_hand`` on the same arm instance at the same ``q``: ``J``
@@ -47,15 +51,18 @@ from . import chain as chain_kernels
 
 __all__ = ["PlanarTwoLink", "Chain", "make_two_link", "make_chain_arm", "copy_arm",
            "arm_hand", "arm_kinematics", "arm_drift", "arm_regressor", "arm_plant_accel",
+           "arm_mass_matrix",
            "arm_dimensions", "joint_positions"]
 
 PlanarTwoLink = namedtuple("PlanarTwoLink", ["l1", "l2", "trig"])
 PlanarTwoLink.__doc__ = """The two-link arm of eq. (59): link lengths, and scratch for the
 sines and cosines of ``q`` (``[c1, s1, c2, s2]``, left by :func:`arm_hand`)."""
 
-Chain = namedtuple("Chain", ["model", "work", "columns", "tau"])
+Chain = namedtuple("Chain", ["model", "work", "columns", "tau", "full"])
 Chain.__doc__ = """A serial chain: its :class:`~teledelay.models.chain.ChainModel`, a
-workspace, the columns of its base parameters in the full regressor, and scratch."""
+workspace, the columns of its base parameters in the full regressor, and scratch;
+``full`` (10 n,) the full parameter vector of :func:`arm_mass_matrix`, zero off
+``columns`` (only those entries are ever written)."""
 
 
 def make_two_link(l1, l2):
@@ -66,7 +73,7 @@ def make_chain_arm(model, columns):
     n = model.jtype.shape[0]
     return Chain(model, chain_kernels.make_work(model), np.ascontiguousarray(columns,
                                                                              dtype=np.int64),
-                 np.zeros(n))
+                 np.zeros(n), np.zeros(chain_kernels.N_BODY_PARAMETERS * n))
 
 
 def copy_arm(arm):
@@ -136,6 +143,11 @@ def _two_link_regressor(arm, q, qd, qdd, out):
 
 
 @inline_kernel
+def _two_link_mass_matrix(arm, theta, q, out):
+    two_link.mass_matrix(theta, q, out)
+
+
+@inline_kernel
 def _two_link_plant_accel(arm, theta, q, qd, tau, sign, f, J, qdd):
     t = arm.trig
     c1, s1, c2, s2 = t[0], t[1], t[2], t[3]
@@ -180,6 +192,16 @@ def _chain_regressor(arm, q, qd, qdd, out):
 
 
 @kernel
+def _chain_mass_matrix(arm, theta, q, out):
+    # base_to_full(theta): the base parameters at their columns of the full vector, the
+    # rest zero; the CRBA is linear in the parameters, so this is the M of Y theta
+    full = arm.full
+    for c in range(arm.columns.shape[0]):
+        full[arm.columns[c]] = theta[c]
+    chain_kernels.chain_mass_matrix(arm.model, arm.work, full, q, out)
+
+
+@kernel
 def _chain_plant_accel(arm, theta, q, qd, tau, sign, f, J, qdd):
     # the forward dynamics of chain.chain_forward_dynamics, at the placements of q that
     # arm_hand (called first, on this arm and this q) left in the workspace
@@ -204,10 +226,11 @@ def _chain_plant_accel(arm, theta, q, qd, tau, sign, f, J, qdd):
 _IMPLEMENTATIONS = {
     PlanarTwoLink: {"hand": _two_link_hand, "kinematics": _two_link_kinematics,
                     "drift": _two_link_drift,
-                    "regressor": _two_link_regressor, "plant_accel": _two_link_plant_accel},
+                    "regressor": _two_link_regressor, "plant_accel": _two_link_plant_accel,
+                    "mass_matrix": _two_link_mass_matrix},
     Chain: {"hand": _chain_hand, "kinematics": _chain_kinematics, "drift": _chain_drift,
             "regressor": _chain_regressor,
-            "plant_accel": _chain_plant_accel},
+            "plant_accel": _chain_plant_accel, "mass_matrix": _chain_mass_matrix},
 }
 
 
@@ -264,6 +287,18 @@ def _arm_regressor(arm, q, qd, qdd, out):
     if impl is None:
         return None
     return lambda arm, q, qd, qdd, out: impl(arm, q, qd, qdd, out)
+
+
+def arm_mass_matrix(arm, theta, q, out):
+    _IMPLEMENTATIONS[type(arm)]["mass_matrix"](arm, theta, q, out)
+
+
+@overload(arm_mass_matrix, inline="always")
+def _arm_mass_matrix(arm, theta, q, out):
+    impl = _implementation(arm, "mass_matrix")
+    if impl is None:
+        return None
+    return lambda arm, theta, q, out: impl(arm, theta, q, out)
 
 
 def arm_plant_accel(arm, theta, q, qd, tau, sign, f, J, qdd):
