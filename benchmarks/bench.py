@@ -7,7 +7,8 @@ Reports
 1. paper-fig4 (20 s at 1 kHz, 0.8 s each way, adaptive, 4 substeps): wall time and
    real-time factor, after warm-up;
 2. cost per control sample of the adaptive loop at delays of 10 ms, 0.4 s, 2 s and 5 s
-   each way;
+   each way, and the fixed controller's announced cost per sample against its measured
+   one at 0.4, 2 and 5 s each way;
 3. one ``step`` of each controller half called from Python: median and 99th percentile;
 4. compile: a fresh process with an empty compile cache (the adaptive loop, then the
    other controllers'), then with a warm one; and a whole ``teledelay run paper-fig3``
@@ -90,6 +91,27 @@ def run_delays(repeats):
         per = best / n * 1e6
         base = base or per
         print(f"| {delay:g} s | {d} | {per:.2f} us ({per / base:.2f}x) | {median / n * 1e6:.2f} us |")
+
+
+def run_fixed_estimate(repeats):
+    """The fixed controller's announced cost (``ControllerSpec.cost_per_sample``) against
+    its measured loop: the note a long run prints before it starts quotes the former."""
+    section("fixed: the announced cost per sample against the measured one (paper-fig3)")
+    spec = teledelay.controllers.CONTROLLERS["fixed"]
+    print("| delay each way | d = d1 + d2 | measured per sample (best) | announced | "
+          "announced / measured |")
+    print("|---|---|---|---|---|")
+    for delay in (0.4, 2.0, 5.0):
+        over = {"delay.forward": delay, "delay.backward": delay, "simulation.duration": 2.0}
+        teledelay.simulate("paper-fig3", controller="fixed",
+                           overrides={**over, "simulation.duration": 0.05})
+        best, _, res = loop_wall("paper-fig3", "fixed", over, repeats)
+        n = res.metrics["samples"]
+        d = res.metrics["forward_delay_steps"] + res.metrics["backward_delay_steps"]
+        measured = best / n
+        announced = spec.cost_per_sample(d)
+        print(f"| {delay:g} s | {d} | {measured * 1e6:.1f} us | {announced * 1e6:.1f} us | "
+              f"{announced / measured:.2f} |")
 
 
 def run_steps(n_calls):
@@ -207,6 +229,7 @@ def main():
           f"Python {platform.python_version()}, numpy {np.__version__}")
     run_fig4(repeats)
     run_delays(repeats)
+    run_fixed_estimate(repeats)
     run_steps(5000 if args.quick else 20000)
     run_compile()
     run_panda(repeats)

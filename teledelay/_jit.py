@@ -287,34 +287,82 @@ def _marker(dispatcher, args):
     return pathlib.Path(cache_dir) / "compiled" / key
 
 
-def announce_compilation(dispatcher, args, what, stream=None):
+COMPILE_TICK = 10.0  # s: how often a compilation in progress says how long it has taken
+
+
+def announce_compilation(dispatcher, args, what, stream=None, tick=None):
     """Call ``dispatcher(*args)``, saying on ``stream`` (stderr) when it has to compile.
+
+    Returns ``(result, compile_time)``: the call's result, and the seconds spent
+    compiling or loading the machine code (0 when it was already in this process), so
+    that a run's own time is reported apart from its compilation.
 
     Whether this machine has compiled it for these argument types and sources is known
     from a marker file written after the first compilation; when it has not, a line
-    says what is being compiled before, and how long it took after. Returns the call's
-    result.
+    says what is being compiled before, the elapsed time every ``tick`` seconds while
+    it compiles (:data:`COMPILE_TICK`; in place, every second, on a terminal), and how
+    long it took after. The compilation runs before the call, not inside it.
     """
     if os.environ.get("NUMBA_DISABLE_JIT") == "1":
-        return dispatcher(*args)
+        return dispatcher(*args), 0.0
     marker = _marker(dispatcher, args)
     fresh = marker is not None and not marker.exists()
     stream = stream or sys.stderr
     misses = sum(dispatcher.stats.cache_misses.values())
-    if fresh:
-        stream.write(f"teledelay: compiling {what} (once per machine and version; "
-                     f"this takes a minute or less)...\n")
-        stream.flush()
+    signature = tuple(numba.typeof(a) for a in args)
     start = time.perf_counter()
-    result = dispatcher(*args)
-    if fresh:
-        compiled = sum(dispatcher.stats.cache_misses.values()) > misses
-        took = time.perf_counter() - start
-        stream.write(f"teledelay: {'compiled' if compiled else 'loaded'} {what} in "
-                     f"{took:.1f} s; later runs load it from the cache\n")
-        try:
-            marker.parent.mkdir(parents=True, exist_ok=True)
-            marker.write_text(what + "\n")
-        except OSError:
-            pass
-    return result
+    if signature in dispatcher.overloads:
+        return dispatcher(*args), 0.0
+    if not fresh:
+        dispatcher.compile(signature)  # from the cache
+        took = time.perf_counter() - start  # before the call: the run is not the load
+        return dispatcher(*args), took
+    stream.write(f"teledelay: compiling {what} (once per machine and version; 1 to 6 min "
+                 "on two cores, measured: see the README)...\n")
+    stream.flush()
+    with _Ticker(stream, what, start, COMPILE_TICK if tick is None else tick):
+        dispatcher.compile(signature)
+    took = time.perf_counter() - start
+    compiled = sum(dispatcher.stats.cache_misses.values()) > misses
+    stream.write(f"teledelay: {'compiled' if compiled else 'loaded'} {what} in "
+                 f"{took:.1f} s; later runs load it from the cache\n")
+    stream.flush()
+    try:
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        marker.write_text(what + "\n")
+    except OSError:
+        pass
+    return dispatcher(*args), took
+
+
+class _Ticker:
+    """Writes the elapsed time of a long wait on ``stream`` from a thread of its own."""
+
+    def __init__(self, stream, what, start, every):
+        import threading
+
+        self.stream, self.what, self.start = stream, what, start
+        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+        self.every = 1.0 if self.tty else float(every)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self):
+        while not self.stop.wait(self.every):
+            elapsed = time.perf_counter() - self.start
+            if self.tty:
+                self.stream.write(f"\r  compiling {self.what}: {elapsed:.0f} s ")
+            else:
+                self.stream.write(f"teledelay: still compiling {self.what}: {elapsed:.0f} s\n")
+            self.stream.flush()
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop.set()
+        self.thread.join()
+        if self.tty:
+            self.stream.write("\n")
+        return False

@@ -62,7 +62,7 @@ TRANSPARENCY_FREQUENCY = 1.0  # Hz: where felt and true impedance are compared
 # Every field that metrics.json can hold: each key compute_metrics can return (a run
 # returns those that apply to it: no steady_penetration in free space, no steady_zm in
 # the plane, ...), then what
-# teledelay.simulate adds (wall_time, real_time_factor, warnings). A sweep reserves these
+# teledelay.simulate adds (wall_time, compile_time, real_time_factor, warnings). A sweep reserves these
 # names as columns of results.parquet; tests/test_sweep_faults.py checks real runs
 # against this list, so a new metric must be added here.
 METRIC_NAMES = (
@@ -83,7 +83,7 @@ METRIC_NAMES = (
     "felt_stiffness", "felt_damping", "felt_fit_r2", "transparency_error",
     "environment_stiffness", "environment_damping", "settled", "settling_time",
     "saturated_samples_master", "saturated_samples_slave", "predictor_dropped_maps",
-    "wall_time", "real_time_factor", "warnings",
+    "wall_time", "compile_time", "real_time_factor", "warnings",
 )
 
 

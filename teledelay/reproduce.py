@@ -80,7 +80,9 @@ def reproduce(out_dir, overrides=None, progress=print):
             write_run(res, out / "runs" / f"{scenario}-{res.controller}")
             m = res.metrics
             progress(f"{scenario} {res.controller}: stable={m['stable']} settled={m['settled']} "
-                     f"({m['wall_time']:.2f} s wall)")
+                     f"(run {m['wall_time']:.2f} s"
+                     + (f", compile or load {m['compile_time']:.1f} s" if m["compile_time"] else "")
+                     + ")")
             columns.append((f"{scenario} {res.controller}", m))
         sc = pair[0].scenario
         plot_comparison(pair[0], pair[1], out / f"{fig_name}.png",

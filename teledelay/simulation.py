@@ -359,7 +359,8 @@ class RawRun:
     slave_log: np.ndarray
     n: int
     status: int
-    wall_time: float
+    wall_time: float  # s: the compiled loop's own run, without its compilation
+    compile_time: float = 0.0  # s: compiling, or loading from the cache, the loop's code
 
 
 class Simulator:
@@ -382,6 +383,7 @@ class Simulator:
         self.k = 0
         self.status = 0
         self.wall_time = 0.0
+        self.compile_time = 0.0
 
     @property
     def done(self):
@@ -396,11 +398,12 @@ class Simulator:
         args = self._arguments(end)
         start = time.perf_counter()
         if self.k == 0:  # the first call in a process may compile: say so
-            k, status = announce_compilation(
+            (k, status), compile_time = announce_compilation(
                 _run, args, f"the simulation loop for {lp.scenario['controller']['name']}")
         else:
-            k, status = _run(*args)
-        self.wall_time += time.perf_counter() - start
+            (k, status), compile_time = _run(*args), 0.0
+        self.compile_time += compile_time
+        self.wall_time += time.perf_counter() - start - compile_time
         self.k = int(k)
         self.status = int(status)
         return self
@@ -416,7 +419,7 @@ class Simulator:
         n = self.k
         return RawRun(self.trace[:n], self.master_log[:n, :len(self.loop.master.signals)],
                       self.slave_log[:n, :len(self.loop.slave.signals)], n, self.status,
-                      self.wall_time)
+                      self.wall_time, self.compile_time)
 
 
 SLOW_RUN = 60.0  # s: runs estimated to take longer are announced before they start
@@ -501,6 +504,7 @@ def simulate(scenario, controller=None, overrides=None):
     metrics["saturated_samples_slave"] = loop.slave.saturated_samples
     metrics["predictor_dropped_maps"] = loop.master.dropped_predictor_maps
     metrics["wall_time"] = raw.wall_time
+    metrics["compile_time"] = raw.compile_time
     metrics["real_time_factor"] = (raw.n * loop.setup.dt / raw.wall_time
                                    if raw.wall_time > 0 else None)
     notes = list(loop.warnings)

@@ -54,13 +54,16 @@ def test_a_packet_of_the_wrong_length_is_refused_naming_the_field(controller):
 
 
 @pytest.mark.parametrize("step, needle", [(0, "not before"), (5, "not before"),
-                                          (1.0, "integer"), (True, "integer"), (None, "integer")])
+                                          (1.0, "integer"), (True, "integer"), (None, "integer"),
+                                          (-10**30, "64-bit"),  # was OverflowError
+                                          (-2**63 - 1, "64-bit")])
 def test_a_packet_stamp_that_is_not_a_past_sample_is_refused(step, needle):
     master, slave = teledelay.controller_halves("paper-fig3")
     with pytest.raises(ValueError, match=f"^received_step: .*{needle}"):
         master.step(_measurements(slave, received_step=step))
     master.step(_measurements(slave, received_step=np.int64(-1)))  # numpy integers are fine
-    assert master.k == 1
+    master.step(_measurements(slave, received_step=-2**63))  # any negative stamp: rest packet
+    assert master.k == 2
 
 
 @pytest.mark.parametrize("field, value", [
@@ -235,17 +238,15 @@ def test_a_long_fixed_run_is_announced_with_its_estimated_time(tmp_path, capsys)
     assert note is not None and "min" in note and "d = 1000000" in note
     assert slow_run_note(load_scenario("paper-fig4", controller="fixed")) is None
     assert slow_run_note(load_scenario(sc, controller="adaptive")) is None
-    # a short fixed run at a long delay: nothing to announce, and the estimate is honest
-    # to within a factor of a few on this machine's loop
-    quick = {"delay.forward": 2.0, "delay.backward": 2.0, "simulation.duration": 0.5}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        teledelay.simulate("paper-fig3", controller="fixed", overrides=quick)  # loads the kernels
-        res = teledelay.simulate("paper-fig3", controller="fixed", overrides=quick)
-    d = res.metrics["forward_delay_steps"] + res.metrics["backward_delay_steps"]
+    # the note's figure is the estimate's arithmetic: samples x cost per sample (d)
     spec = teledelay.controllers.CONTROLLERS["fixed"]
-    estimate = res.metrics["samples"] * spec.cost_per_sample(d)
-    assert estimate / 5 < res.metrics["wall_time"] < estimate * 5
+    samples = round(200.0 / 2e-4)
+    assert f"({samples} samples)" in note
+    minutes = samples * spec.cost_per_sample(1_000_000) / 60.0
+    assert f"about {minutes:.0f} min" in note
+    # a cost that grows with the round trip, and none below the loop's own cost: how
+    # close it is to this machine's clock is measured by benchmarks/bench.py, not here
+    assert spec.cost_per_sample(2000) > spec.cost_per_sample(0) > 0.0
 
 
 def test_the_note_comes_before_the_run_on_the_command_line(tmp_path, capsys, monkeypatch):

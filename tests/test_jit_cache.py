@@ -8,6 +8,7 @@ import time
 import numba
 import pytest
 
+import teledelay
 from teledelay import _jit
 
 
@@ -45,22 +46,33 @@ def test_an_edit_changes_the_stamps_of_its_dependents_only(tmp_path, monkeypatch
 
 
 class _FakeDispatcher:
-    """What announce_compilation reads of a numba dispatcher."""
+    """What announce_compilation reads of a numba dispatcher: its overloads, its cache
+    statistics, ``compile(signature)`` (which may block on ``gate``) and the call."""
 
-    def __init__(self, compiles):
+    def __init__(self, compiles, gate=None):
         import collections
 
         self.py_func = type(self)._target
         self.stats = type("S", (), {"cache_misses": collections.Counter()})()
         self.compiles = compiles
+        self.overloads = {}
+        self.gate = gate
+        self.compilations = self.calls = 0
 
     @staticmethod
     def _target(x):
         return x
 
-    def __call__(self, x):
+    def compile(self, signature):
+        if self.gate is not None:
+            assert self.gate(), "the ticker never wrote"
+        self.compilations += 1
         if self.compiles:
-            self.stats.cache_misses[("sig",)] += 1
+            self.stats.cache_misses[signature] += 1
+        self.overloads[signature] = "machine code"
+
+    def __call__(self, x):
+        self.calls += 1
         return x + 1
 
 
@@ -71,16 +83,96 @@ def test_compilation_is_announced_before_and_after_and_only_the_first_time(tmp_p
     monkeypatch.setattr(_jit, "cache_dir", str(tmp_path))
     monkeypatch.setattr(_jit, "dependency_stamp", lambda path: "stamp")
     out = io.StringIO()
-    assert _jit.announce_compilation(_FakeDispatcher(True), (1,), "the loop", out) == 2
+    fake = _FakeDispatcher(True)
+    result, took = _jit.announce_compilation(fake, (1,), "the loop", out)
+    assert result == 2 and took > 0.0 and (fake.compilations, fake.calls) == (1, 1)
     lines = out.getvalue().splitlines()
     assert lines[0].startswith("teledelay: compiling the loop")
     assert lines[1].startswith("teledelay: compiled the loop in")
+    # in memory already: neither compiled nor loaded again, and no time counted for it
+    assert _jit.announce_compilation(fake, (1,), "the loop", out) == (2, 0.0)
+    assert fake.compilations == 1 and len(out.getvalue().splitlines()) == 2
     out = io.StringIO()
-    assert _jit.announce_compilation(_FakeDispatcher(False), (1,), "the loop", out) == 2
+    assert _jit.announce_compilation(_FakeDispatcher(False), (1,), "the loop", out)[0] == 2
     assert out.getvalue() == ""
     out = io.StringIO()  # other argument types: another compilation
     _jit.announce_compilation(_FakeDispatcher(False), (1.5,), "the loop", out)
     assert "loaded the loop" in out.getvalue()
+
+
+def test_a_long_compilation_shows_its_elapsed_time(tmp_path, monkeypatch):
+    """While it compiles, the elapsed time is written every ``tick`` seconds (the first
+    ``reproduce`` used to sit silent for minutes)."""
+    import io
+    import threading
+
+    monkeypatch.setattr(_jit, "cache_dir", str(tmp_path))
+    monkeypatch.setattr(_jit, "dependency_stamp", lambda path: "stamp")
+    two_ticks = threading.Event()
+
+    class Stream(io.StringIO):  # says when the ticker has written twice
+        def write(self, text):
+            n = super().write(text)
+            if self.getvalue().count("still compiling") >= 2:
+                two_ticks.set()
+            return n
+
+    out = Stream()
+    # the compilation ends once the ticker has written twice (or the test fails)
+    _jit.announce_compilation(_FakeDispatcher(True, gate=lambda: two_ticks.wait(60.0)),
+                              (1,), "the loop", out, tick=0.02)
+    lines = out.getvalue().splitlines()
+    assert lines[0].startswith("teledelay: compiling the loop")
+    assert lines[1].startswith("teledelay: still compiling the loop: ") and lines[1].endswith(" s")
+    assert lines[-1].startswith("teledelay: compiled the loop in")
+
+
+class _Clock:
+    """A clock that moves only when told: compiling costs 5 s of it, a call 100 s."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self):
+        return self.now
+
+
+@pytest.mark.parametrize("fresh", [True, False], ids=["compiled", "loaded from the cache"])
+def test_the_compile_time_is_the_compilation_and_not_the_call(tmp_path, monkeypatch, fresh):
+    """The call runs the whole simulation: booking it as compile time made the first run
+    of every ``teledelay run`` report a loop 5x faster than it is."""
+    import io
+
+    clock = _Clock()
+    monkeypatch.setattr(_jit.time, "perf_counter", clock)
+    monkeypatch.setattr(_jit, "cache_dir", str(tmp_path))
+    monkeypatch.setattr(_jit, "dependency_stamp", lambda path: "stamp")
+
+    class Timed(_FakeDispatcher):
+        def compile(self, signature):
+            clock.now += 5.0
+            super().compile(signature)
+
+        def __call__(self, x):
+            clock.now += 100.0
+            return super().__call__(x)
+
+    fake = Timed(True)
+    if not fresh:  # a marker from an earlier process: it loads quietly
+        marker = _jit._marker(fake, (1,))
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        marker.write_text("the loop\n")
+    result, took = _jit.announce_compilation(fake, (1,), "the loop", io.StringIO(), tick=1e9)
+    assert (result, took, clock.now) == (2, 5.0, 105.0)
+
+
+def test_a_run_reports_its_compilation_apart_from_its_own_time():
+    res = teledelay.simulate("paper-fig3", controller="position-force",
+                             overrides={"simulation.duration": 0.05})
+    assert res.metrics["compile_time"] >= 0.0 and res.metrics["wall_time"] > 0.0
+    again = teledelay.simulate("paper-fig3", controller="position-force",
+                               overrides={"simulation.duration": 0.05})
+    assert again.metrics["compile_time"] == 0.0  # in memory: nothing compiled or loaded
 
 
 @pytest.mark.slow
@@ -156,8 +248,9 @@ def test_the_loop_argument_types_are_the_same_in_every_process():
     the fly."""
     import pickle
 
-    written = subprocess.run([sys.executable, "-c", _TYPES_OF_THE_LOOP], check=True,
-                             capture_output=True).stdout
+    done = subprocess.run([sys.executable, "-c", _TYPES_OF_THE_LOOP], capture_output=True)
+    assert done.returncode == 0, done.stderr.decode(errors="replace")[-4000:]
+    written = done.stdout
     here = {}
     exec(_TYPES_OF_THE_LOOP.replace("sys.stdout.buffer.write(serialize.dumps(types))", ""),
          here)
@@ -286,10 +379,13 @@ def test_no_kernel_without_the_runtime_returns_an_array(tmp_path):
     compiled into it would go unchecked (with a warm cache this saw 25, not all)."""
     import json
 
+    pytest.importorskip("pinocchio", reason="the walk runs planar-3link, a URDF arm: "
+                        "needs the robots extra")
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
-    out = subprocess.run([sys.executable, "-c", _RETURN_TYPES, os.path.dirname(__file__)],
-                         check=True, capture_output=True, text=True, env=env).stdout
-    found = json.loads(out.strip().splitlines()[-1])
+    done = subprocess.run([sys.executable, "-c", _RETURN_TYPES, os.path.dirname(__file__)],
+                          capture_output=True, text=True, env=env)
+    assert done.returncode == 0, f"the walk's process failed:\n{done.stderr[-4000:]}"
+    found = json.loads(done.stdout.strip().splitlines()[-1])
     assert [(name, signature) for name, signature, array in found if array] == []
     assert len(found) > 50
 

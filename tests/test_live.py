@@ -279,3 +279,25 @@ def test_a_device_limit_saturates_the_live_master_as_it_does_in_run(tmp_path):
     assert metrics["saturated_samples_master"] == simulated.metrics["saturated_samples_master"]
     assert metrics["saturated_samples_master"] > 0
     assert metrics["initial_fm_peak"] == pytest.approx(5.0)
+
+
+def test_a_station_trace_with_no_sample_reads_as_empty_columns_without_a_warning(tmp_path):
+    path = tmp_path / "trace.csv"
+    path.write_text("t,xs,ys\n")
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy's "input contained no data" was printed
+        trace = _read_csv(path)
+    assert list(trace) == ["t", "xs", "ys"] and all(v.shape == (0,) for v in trace.values())
+
+
+def test_live_on_an_unstable_scenario_says_so_in_its_own_words(tmp_path):
+    """The simulation that ``vs_simulation`` compares with goes unstable too: its warning
+    came out as a raw ``RuntimeWarning`` with a source path and line."""
+    out = tmp_path / "unstable"
+    proc = _cli("live", "paper-fig3", "--set", "impedance.m=1e-6", "--set",
+                "simulation.duration=0.5", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "RuntimeWarning" not in proc.stderr and ".py:" not in proc.stderr, proc.stderr
+    assert json.loads((out / "metrics.json").read_text())["stable"] is False

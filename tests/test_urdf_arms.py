@@ -50,6 +50,41 @@ def test_the_paper_arm_as_a_urdf_gives_the_two_link_trace_with_an_exact_model():
                                atol=1e-6)
 
 
+def _largest_difference(a, b, columns):
+    return max(float(np.max(np.abs(a.trace[c] - b.trace[c]))) for c in columns)
+
+
+POSITIONS = ("xm", "ym", "xs", "ys")
+FORCES = ("fhx", "fhy", "fmx", "fmy", "fsx", "fsy", "fex", "fey")
+
+
+def test_the_adaptive_trace_of_the_paper_arm_as_a_urdf_is_the_two_link_one_with_exact_masses():
+    """With the true masses (``uncertainty.mass_scale = 1``) the adaptive estimates have
+    nothing to learn in either parametrisation, and the traces agree to rounding."""
+    exact = {"uncertainty.mass_scale": 1.0}
+    closed = run("paper-fig3", "adaptive", exact)
+    urdf = run("planar-3link", "adaptive", paper_arm_as_urdf(**exact))
+    assert _largest_difference(urdf, closed, POSITIONS) < 1e-12  # 5e-15 m measured
+    assert _largest_difference(urdf, closed, FORCES) < 1e-10  # 5e-13 N measured
+
+
+def test_with_mass_error_the_adaptive_transient_differs_by_millimetres_and_the_rest_agrees():
+    """Under the default 50 % mass error the URDF arm's estimator adapts its base
+    parameters (a regressor over other coordinates than eq. (59)'s five, from the same
+    scaled masses and prior): the transient differs (1.5 mm in y_s at 0.06 s, 1.3 N in
+    the first samples' f_m, measured), the steady state does not (1e-6)."""
+    closed = run("paper-fig3", "adaptive", {})
+    urdf = run("planar-3link", "adaptive", paper_arm_as_urdf())
+    assert 5e-4 < _largest_difference(urdf, closed, POSITIONS) < 3e-3
+    assert 0.1 < _largest_difference(urdf, closed, FORCES) < 3.0
+    late = closed.trace["t"] > 1.0
+    assert max(float(np.max(np.abs(urdf.trace[c][late] - closed.trace[c][late])))
+               for c in POSITIONS) < 3e-4
+    for key in ("steady_xs", "steady_xm"):
+        assert urdf.metrics[key] == pytest.approx(closed.metrics[key], abs=1e-6)
+    assert urdf.metrics["steady_fex"] == pytest.approx(closed.metrics["steady_fex"], abs=1e-5)
+
+
 @pytest.mark.parametrize("overrides, key", [
     ({"slave.model": "urdf", "slave.urdf": "no_such_robot", "slave.tip": "tip"}, "slave.urdf"),
     ({"slave.model": "urdf", "slave.urdf": "planar_3link", "slave.tip": "nope", "slave.task": "xy"},

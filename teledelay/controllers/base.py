@@ -48,6 +48,7 @@ def make_meas(n, l):
 
 
 _KERNELS = {}
+INT64_MIN = -2**63  # the kernels take their sample indices as int64
 
 
 def register_half(state_type, step_kernel):
@@ -219,7 +220,8 @@ def _finite_vector(measurements, name, width):
 
 
 def _sample_index(measurements, k):
-    """``received_step`` as an int sent before sample ``k``, or ``ValueError``."""
+    """``received_step`` as a 64-bit int before sample ``k`` (negative: the rest packet),
+    or ``ValueError``."""
     step = getattr(measurements, "received_step", None)
     if isinstance(step, (bool, np.bool_)) or not isinstance(step, (int, np.integer)):
         raise ValueError(f"received_step: expected an integer sample index, got {step!r}")
@@ -227,6 +229,9 @@ def _sample_index(measurements, k):
     if step >= k:
         raise ValueError(f"received_step: {step} is not before the current sample {k} "
                          "(a packet is received at least one sample after it is sent)")
+    if step < INT64_MIN:  # the kernels take an int64 (a negative stamp: the rest packet)
+        raise ValueError(f"received_step: {step} is below the smallest 64-bit integer "
+                         "(a negative stamp means the rest packet: nothing received yet)")
     return step
 
 

@@ -128,9 +128,12 @@ def build(setup):
 
 
 def cost_per_sample(d):
-    """Wall time of one sample of the whole loop with this master, s (measured on the
-    project's 2-core reference machine: about 6 ns per map of the direct rollout)."""
-    return 5e-6 + 6e-9 * d
+    """Wall time of one sample of the whole loop with this master, s: 8 us plus 13 ns per
+    map of the direct rollout (``d`` maps a sample), fitted to ``benchmarks/bench.py``'s
+    fixed section on the project's 2-core machine (18.0, 58.3 and 137.3 us measured at
+    d = 800, 4000 and 10000, paper-fig3; the earlier 5 us + 6 ns was 2x optimistic
+    there). A loaded machine is slower: the announced time is a floor, not a promise."""
+    return 8e-6 + 13e-9 * d
 
 
 SPEC = ControllerSpec(

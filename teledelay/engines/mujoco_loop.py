@@ -183,10 +183,10 @@ def run_mujoco_loop(loop, slave):
             loop.slave.state, loop.forward, loop.backward, y, wires, sc, 0, n, trace,
             master_log, slave_log, mj)
     start = time.perf_counter()
-    k, status = announce_compilation(
+    (k, status), compile_time = announce_compilation(
         _run_mujoco, args,
         f"the MuJoCo-slave loop for {loop.scenario['controller']['name']}")
-    wall = time.perf_counter() - start
+    wall = time.perf_counter() - start - compile_time
     k = int(k)
     return RawRun(trace[:k], master_log[:k, :len(loop.master.signals)],
-                  slave_log[:k, :len(loop.slave.signals)], k, int(status), wall)
+                  slave_log[:k, :len(loop.slave.signals)], k, int(status), wall, compile_time)

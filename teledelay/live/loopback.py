@@ -22,6 +22,7 @@ import socket
 import subprocess
 import sys
 import time
+import warnings
 
 import numpy as np
 
@@ -48,11 +49,15 @@ def free_ports(count, host="127.0.0.1"):
 
 
 def _read_csv(path):
+    """A station's ``trace.csv`` as ``{column: array}``; a station that stopped before its
+    first sample wrote the header alone, which gives empty columns (and no warning)."""
     with open(path) as fh:
         header = fh.readline().strip().split(",")
-        data = np.loadtxt(fh, delimiter=",", ndmin=2)
-    if data.size == 0:
+        rows = fh.read()
+    if not rows.strip():
         data = np.zeros((0, len(header)))
+    else:
+        data = np.loadtxt(rows.splitlines(), delimiter=",", ndmin=2)
     return {c: data[:, i] for i, c in enumerate(header)}
 
 
@@ -186,8 +191,11 @@ def _run_live(args, scenario, out, watchdog, sync_timeout, stream, stop):
             metrics["predictor_dropped_maps"] = int(alone.get("predictor_dropped_maps", 0))
     metrics["warnings"] = notes
     result = Result(scenario, trace, metrics)
-    # the same scenario simulated, for vs_simulation
-    sim = simulate(scenario)
+    # the same scenario simulated, for vs_simulation: what it warns of (an unstable
+    # scenario goes unstable in both) is the live run's own warning already
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        sim = simulate(scenario)
     n = min(trace["t"].size, sim.trace["t"].size)
 
     def rms(c):
