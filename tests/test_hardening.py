@@ -8,7 +8,6 @@ written found only after the run, control characters that broke ``scenario.toml`
 import json
 import math
 import tomllib
-import warnings
 
 import numpy as np
 import pytest

@@ -151,7 +151,6 @@ def _run_balance(scenario, energy, seconds, offset=0.0):
     kp, kd = g["posture_stiffness"], g["posture_damping"]
     rec = {side: {"E": [], "Ed": [], "Ed_euclid": [], "tank": [], "beta": [], "mismatch": 0.0}
            for side in arms}
-    held = {}
     while not sim.done:
         y = sim.y.copy()
         sim.advance(1)

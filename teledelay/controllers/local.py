@@ -197,6 +197,31 @@ def local_adapt(lp, ls, qd, qdd_sensor):
 
 
 @kernel
+def euclidean_null_projection(ls, J, v):
+    """``v <- (I - J^+ J) v`` in place, ``J^+ = J^T (J J^T)^-1``: the part of ``v`` the
+    tip does not see, nearest in the Euclidean norm (``ls.r``, ``JJt``, ``lam`` and
+    ``work`` are its scratch)."""
+    n = J.shape[1]
+    l = J.shape[0]
+    for r in range(l):
+        acc = 0.0
+        for i in range(n):
+            acc += J[r, i] * v[i]
+        ls.r[r] = acc
+        for c in range(l):
+            acc = 0.0
+            for i in range(n):
+                acc += J[r, i] * J[c, i]
+            ls.JJt[r, c] = acc
+    solve_square(ls.JJt, ls.r, ls.lam, ls.work)
+    for i in range(n):
+        acc = v[i]
+        for r in range(l):
+            acc -= J[r, i] * ls.lam[r]
+        v[i] = acc
+
+
+@kernel
 def posture_acceleration(lp, q, qd, out):
     """``K_p (q_p - q) - K_d qd``: the null-space PD's joint acceleration."""
     for i in range(q.shape[0]):
@@ -353,24 +378,7 @@ def posture_torque(lp, ls, theta_g, q, qd, tau):
     zero = ls.zero
     if lp.posture_law == _EUCLIDEAN:
         posture_acceleration(lp, q, qd, ls.qdd_null)
-        # (I - J^+ J) qdd_posture, J^+ = J^T (J J^T)^-1                        (9.8)
-        for r in range(l):
-            acc = 0.0
-            for i in range(n):
-                acc += J[r, i] * ls.qdd_null[i]
-            ls.r[r] = acc
-        for a in range(l):
-            for b in range(l):
-                acc = 0.0
-                for i in range(n):
-                    acc += J[a, i] * J[b, i]
-                ls.JJt[a, b] = acc
-        solve_square(ls.JJt, ls.r, ls.lam, ls.work)
-        for i in range(n):
-            acc = ls.qdd_null[i]
-            for r in range(l):
-                acc -= J[r, i] * ls.lam[r]
-            ls.qdd_null[i] = acc
+        euclidean_null_projection(ls, J, ls.qdd_null)  # (I - J^+ J) qdd_posture  (9.8)
         arm_regressor(lp.arm, q, zero, ls.qdd_null, ls.Y)
         for i in range(n):  # M (I - J^+ J) qdd_posture
             acc = -ls.grav[i]
@@ -399,22 +407,9 @@ def posture_torque(lp, ls, theta_g, q, qd, tau):
     a = ls.qdd_null
     for i in range(n):
         a[i] = lp.posture[i] - q[i]
-    for r in range(l):
-        acc = 0.0
-        for i in range(n):
-            acc += J[r, i] * a[i]
-        ls.r[r] = acc
-        for c in range(l):
-            acc = 0.0
-            for i in range(n):
-                acc += J[r, i] * J[c, i]
-            ls.JJt[r, c] = acc
-    solve_square(ls.JJt, ls.r, ls.lam, ls.work)
+    euclidean_null_projection(ls, J, a)
     for i in range(n):
-        acc = a[i]
-        for r in range(l):
-            acc -= J[r, i] * ls.lam[r]
-        a[i] = beta * lp.posture_stiffness * acc - lp.posture_damping * qd[i]
+        a[i] = beta * lp.posture_stiffness * a[i] - lp.posture_damping * qd[i]
     # tau_0 = W_hat a = M_hat a - J^T (J M_hat^-1 J^T)^-1 J a                   (9.2)
     solve_spd_rows(ls.Mhat, J, ls.JMinv, ls.chol)  # J M_hat^-1 (M_hat symmetric)
     for r in range(l):
