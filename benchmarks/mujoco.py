@@ -24,7 +24,8 @@ _HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _HERE]
 
 import teledelay  # noqa: E402
-from teledelay.engines import run_python_loop  # noqa: E402
+from teledelay.devices import SimulatedArm  # noqa: E402
+from teledelay.schedule import run_devices  # noqa: E402
 from teledelay.engines.mujoco_slave import MujocoSlave  # noqa: E402
 from teledelay.scenario import load_scenario  # noqa: E402
 from teledelay.simulation import build_loop  # noqa: E402
@@ -77,10 +78,10 @@ def main():
 
     def python_loop():
         loop = build_loop(sc_short)
-        run_python_loop(loop, MujocoSlave.from_loop(loop))
+        run_devices(loop, SimulatedArm(loop, "master"), MujocoSlave.from_loop(loop))
 
     python_loop()
-    report("Python loop of half.step, MuJoCo slave", timed(python_loop, args.repeats)[0], short)
+    report("the schedule run as Python on two devices, MuJoCo slave", timed(python_loop, args.repeats)[0], short)
     print(load())
 
 

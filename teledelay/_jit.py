@@ -19,7 +19,8 @@ virtual environments, a checkout and a release) share the cache root without eve
 reading each other's index files, which numba unpickles before it compares stamps and
 which name the types of the version that wrote them. Folders of a module's other
 versions that have not been written for :data:`STALE_AFTER_DAYS` days are removed.
-Setting ``NUMBA_DISABLE_JIT=1`` runs the same source as plain Python.
+Setting ``NUMBA_DISABLE_JIT`` to a non-zero integer runs the same source as plain
+Python (:func:`jit_disabled`). The rules a kernel follows: ``docs/kernels.md``.
 
 The loop's kernels (:func:`kernel`, :func:`inline_kernel`) allocate nothing and are
 compiled without numba's reference counting, which cost more than their arithmetic
@@ -34,6 +35,7 @@ import functools
 import hashlib
 import os
 import pathlib
+import pickle
 import re
 import shutil
 import sys
@@ -43,7 +45,7 @@ import numba
 from numba.core import caching
 
 __all__ = ["kernel", "inline_kernel", "allocating_kernel", "cache_dir", "dependency_stamp",
-           "announce_compilation", "STALE_AFTER_DAYS"]
+           "announce_compilation", "jit_disabled", "STALE_AFTER_DAYS"]
 
 _PACKAGE = pathlib.Path(__file__).resolve().parent
 _LAYOUT = "kernels"  # the cache layout of this module; other folders beside it are stale
@@ -89,7 +91,7 @@ def _imports(module):
     found = set()
     # module-level imports only: a kernel can only call what its module's globals hold,
     # while imports inside functions serve plain Python code
-    todo = list(ast.parse(_modules()[module].read_bytes()).body)
+    todo = list(ast.parse(_source(module)).body)
     while todo:
         node = todo.pop()
         if isinstance(node, (ast.Import, ast.ImportFrom)):
@@ -120,8 +122,14 @@ def dependency_stamp(path):
     digest = hashlib.sha256()
     for name in _closure(module):
         digest.update(name.encode())
-        digest.update(_modules()[name].read_bytes())
+        digest.update(_source(name))
     return digest.hexdigest()
+
+
+@functools.lru_cache(maxsize=None)
+def _source(module):
+    """The bytes of a package module's source, read once per process."""
+    return _modules()[module].read_bytes()
 
 
 # --------------------------------------------------------------------------- the cache
@@ -151,6 +159,13 @@ def _prepare(root):
     return folder
 
 
+@functools.lru_cache(maxsize=None)
+def _remove_stale_versions_once(module_folder, keep):
+    """:func:`_remove_stale_versions`, once per module folder and process (each of a
+    module's kernels asks for it)."""
+    _remove_stale_versions(module_folder, keep)
+
+
 def _remove_stale_versions(module_folder, keep):
     """Remove the folders of a module's other versions not written for a while."""
     if not module_folder.is_dir():
@@ -178,7 +193,7 @@ class _PackageCacheLocator(caching._SourceFileBackedLocatorMixin, caching._Cache
         rel = pathlib.Path(py_file).resolve().relative_to(_PACKAGE)
         module_folder = pathlib.Path(cache_dir, *rel.with_suffix("").parts)
         stamp = dependency_stamp(py_file)[:16]
-        _remove_stale_versions(module_folder, keep=stamp)
+        _remove_stale_versions_once(module_folder, stamp)
         self._cache_path = str(module_folder / stamp)
 
     def get_cache_path(self):
@@ -198,10 +213,39 @@ class _PackageCacheLocator(caching._SourceFileBackedLocatorMixin, caching._Cache
         return super().from_function(py_func, py_file)
 
 
+def _tolerant(load_index):
+    """numba's index loading, for an index this process cannot read whole.
+
+    A loop's index holds the argument types of every signature compiled into it, pickled.
+    A controller defined outside the package (a user's script, a test) puts its own
+    types there; a process that cannot import them would fail on the whole index. It is
+    taken as empty instead: the loop compiles again, and the index is written anew.
+    """
+    @functools.wraps(load_index)
+    def load(self):
+        try:
+            return load_index(self)
+        except (ImportError, AttributeError, EOFError, pickle.UnpicklingError):
+            if cache_dir is None or not str(self._index_path).startswith(cache_dir):
+                raise  # not the package's cache: numba's own behaviour
+            return {}
+
+    load.teledelay_tolerant = True
+    return load
+
+
 _folder = _prepare(_choose_cache_root())
 cache_dir = None if _folder is None else str(_folder)
 if _PackageCacheLocator not in caching.CacheImpl._locator_classes:
     caching.CacheImpl._locator_classes.insert(0, _PackageCacheLocator)
+if not getattr(caching.IndexDataCacheFile._load_index, "teledelay_tolerant", False):
+    caching.IndexDataCacheFile._load_index = _tolerant(caching.IndexDataCacheFile._load_index)
+
+
+def jit_disabled():
+    """Whether numba runs the kernels as plain Python (``NUMBA_DISABLE_JIT`` set to a
+    non-zero integer, as numba reads it)."""
+    return bool(numba.config.DISABLE_JIT)
 
 
 def _without_runtime():
@@ -303,7 +347,7 @@ def announce_compilation(dispatcher, args, what, stream=None, tick=None):
     it compiles (:data:`COMPILE_TICK`; in place, every second, on a terminal), and how
     long it took after. The compilation runs before the call, not inside it.
     """
-    if os.environ.get("NUMBA_DISABLE_JIT") == "1":
+    if jit_disabled():
         return dispatcher(*args), 0.0
     marker = _marker(dispatcher, args)
     fresh = marker is not None and not marker.exists()

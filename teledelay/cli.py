@@ -264,11 +264,11 @@ def _live_watchdog(args, scenario):
 def _cmd_station(args):
     from .keys import ScenarioError
     from .live import STATION_FILES
-    from .live.station import _Stop
+    from .live.station import StopFlag
     from .live.wire import parse_address
     from .scenario import load_scenario, scenario_label
 
-    stop = _Stop().install()  # from here on Ctrl-C stops the loop cleanly
+    stop = StopFlag().install()  # from here on Ctrl-C stops the loop cleanly
     try:
         listen = parse_address(args.listen, "--listen")
         peer = parse_address(args.peer, "--peer")

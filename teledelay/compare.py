@@ -6,7 +6,7 @@ import pathlib
 
 from .batch import simulate_many
 from .reproduce import TABLE_METRICS, metrics_table
-from .result import _atomic_write, write_run
+from .result import atomic_write, write_run
 from .scenario.resolved import scenario_label
 
 __all__ = ["compare", "COMPARE_METRICS"]
@@ -42,7 +42,7 @@ def compare(scenario, controllers, out_dir, overrides=None, workers=1, dpi=110):
     plot_columns(results, out / "compare.png", title, dpi=dpi)
     columns = [(r.controller, r.metrics) for r in results]
     text = f"# teledelay compare: {title}\n\n" + metrics_table(columns, COMPARE_METRICS)
-    _atomic_write(out / "metrics.md", lambda fh: fh.write(text))
+    atomic_write(out / "metrics.md", lambda fh: fh.write(text))
     buf = io.StringIO()
     keys = [k for k, _, _ in COMPARE_METRICS]
     writer = csv.writer(buf)
@@ -50,5 +50,5 @@ def compare(scenario, controllers, out_dir, overrides=None, workers=1, dpi=110):
     for r in results:
         writer.writerow([r.controller] + ["" if r.metrics.get(k) is None else r.metrics.get(k)
                                           for k in keys])
-    _atomic_write(out / "metrics.csv", lambda fh: fh.write(buf.getvalue()))
+    atomic_write(out / "metrics.csv", lambda fh: fh.write(buf.getvalue()))
     return results

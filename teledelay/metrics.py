@@ -89,7 +89,7 @@ METRIC_NAMES = (
 
 def _axes(trace):
     """The task coordinates of a trace: ``"xy"`` or ``"xyz"``."""
-    return "xyz" if "zm" in trace else "xy"
+    return "xyz" if "zm" in trace or "zs" in trace else "xy"
 
 
 def _dot(trace, a, b):
@@ -214,7 +214,8 @@ def impedance_errors(trace, scenario):
     which ``controller.local_law = "zoh"`` removes. Returns ``{"zm_x": ..., "zs_y": ...}``
     over the task's axes. Meaningful for the schemes that impose the impedance
     (``adaptive``, ``fixed``); for the others it measures how far their end effectors
-    are from it.
+    are from it. Only the sides whose columns the trace has (a live station's trace has
+    its own side's).
     """
     dt = scenario["simulation"]["dt"]
     m, b = scenario["impedance"]["m"], scenario["impedance"]["b"]
@@ -222,9 +223,12 @@ def impedance_errors(trace, scenario):
     phi22 = math.exp(-b * dt / m)
     gamma2 = (1.0 - phi22) / b
     out = {}
+    sides = [(side, applied, reacted, scale)
+             for side, applied, reacted, scale in (("m", "fh", "fm", 1.0), ("s", "fs", "fe", R))
+             if all(f"{g}x" in trace for g in (applied, reacted)) and f"vx{side}" in trace]
     for c in _axes(trace):
-        for side, force, scale in (("m", trace[f"fh{c}"] - trace[f"fm{c}"], 1.0),
-                                   ("s", (trace[f"fs{c}"] - trace[f"fe{c}"]) / R, R)):
+        for side, applied, reacted, scale in sides:  # a live station's: its own side
+            force = (trace[f"{applied}{c}"] - trace[f"{reacted}{c}"]) / scale
             v = trace[f"v{c}{side}"]
             z = np.zeros_like(v)
             z[1:] = (scale * m / dt) * (v[1:] - phi22 * v[:-1] - gamma2 * force[:-1])
@@ -234,7 +238,14 @@ def impedance_errors(trace, scenario):
 
 def compute_metrics(trace, scenario, forward_delay_steps, backward_delay_steps, stable,
                     status="completed"):
-    """The metrics dict of ``metrics.json`` for a trace (mapping of column -> array)."""
+    """The metrics dict of ``metrics.json`` for a trace (mapping of column -> array).
+
+    The trace of a whole run has both sides' columns; a live station's has its own
+    side's only (``t``, ``xm``, ``fh``, ``fm``, ``vm``, ``qm`` ... on the master). Each
+    metric is computed from the columns it needs, with the same name and the same
+    windows (in seconds) whatever the trace; those whose columns are missing are left
+    out (no ``rms_position_error`` on one side alone).
+    """
     dt = scenario["simulation"]["dt"]
     R = scenario["controller"].get("force_scale", 1.0)
     mcfg = scenario["metrics"]
@@ -253,16 +264,21 @@ def compute_metrics(trace, scenario, forward_delay_steps, backward_delay_steps, 
     }
     if n == 0:
         return out
-    fm = _magnitude(trace, lambda c: f"fm{c}")
-    fe_x = trace["fex"]
-    contact = np.nonzero(fe_x > 0.0)[0]
-    first_contact = int(contact[0]) if contact.size else None
-    out["first_contact_time"] = float(t[first_contact]) if first_contact is not None else None
+    axes = _axes(trace)
+
+    def has(*groups):
+        """Whether the trace has the columns of these groups (``"xm"``, ``"fe"``, ``"vs"``)."""
+        return all(_columns(g, axes)[0] in trace for g in groups)
+
+    wall = env["model"] == "wall"
+    first_contact = None
+    if has("fe"):
+        contact = np.nonzero(trace["fex"] > 0.0)[0]
+        first_contact = int(contact[0]) if contact.size else None
+        out["first_contact_time"] = float(t[first_contact]) if first_contact is not None else None
 
     skip = int(round(min(mcfg["transient"] / dt, n)))  # a transient beyond the run: all of it
     after = slice(skip, n)
-
-    axes = _axes(trace)
 
     def lagged_error(now, before, lag, scale=1.0):
         """|now_k - scale before_{k-lag}| over the task axes, after the transient."""
@@ -273,62 +289,81 @@ def compute_metrics(trace, scenario, forward_delay_steps, backward_delay_steps, 
         return np.sqrt(squares)[skip:]
 
     # position tracking: x_s,k vs x_m,k-d1
-    out["rms_position_error"] = _rms(lagged_error(lambda c: f"{c}s", lambda c: f"{c}m", d1))
+    if has("xs", "xm"):
+        out["rms_position_error"] = _rms(lagged_error(lambda c: f"{c}s", lambda c: f"{c}m", d1))
     # f_e,k vs R f_m,k-d1
-    out["rms_contact_force_error"] = _rms(lagged_error(lambda c: f"fe{c}", lambda c: f"fm{c}",
-                                                       d1, R))
+    if has("fe", "fm"):
+        out["rms_contact_force_error"] = _rms(lagged_error(lambda c: f"fe{c}",
+                                                           lambda c: f"fm{c}", d1, R))
     # f_s,k vs R f_h,k-d1-1
-    out["rms_slave_force_error"] = _rms(lagged_error(lambda c: f"fs{c}", lambda c: f"fh{c}",
-                                                     d1 + 1, R))
+    if has("fs", "fh"):
+        out["rms_slave_force_error"] = _rms(lagged_error(lambda c: f"fs{c}",
+                                                         lambda c: f"fh{c}", d1 + 1, R))
 
     # free motion, [skip, first contact): the hand's force f_h (what the operator exerts
     # and feels) and the master control force f_m, over the same samples
-    free_end = first_contact if first_contact is not None else n
-    free = slice(skip, free_end)
-    fh = _magnitude(trace, lambda c: f"fh{c}")
-    for name, mag in (("fh", fh), ("fm", fm)):
-        out[f"free_motion_{name}_rms"] = _rms(mag[free]) if free_end > skip else None
-        out[f"free_motion_{name}_peak"] = float(np.max(mag[free])) if free_end > skip else None
-    out["initial_fm_rms"] = _rms(fm[:skip]) if skip else None
-    out["initial_fm_peak"] = float(np.max(fm[:skip])) if skip else None
+    if has("fh", "fm", "fe"):
+        free_end = first_contact if first_contact is not None else n
+        free = slice(skip, free_end)
+        for name in ("fh", "fm"):
+            mag = _magnitude(trace, lambda c, name=name: f"{name}{c}")
+            out[f"free_motion_{name}_rms"] = _rms(mag[free]) if free_end > skip else None
+            out[f"free_motion_{name}_peak"] = (float(np.max(mag[free])) if free_end > skip
+                                               else None)
+    if has("fm"):
+        fm = _magnitude(trace, lambda c: f"fm{c}")
+        out["initial_fm_rms"] = _rms(fm[:skip]) if skip else None
+        out["initial_fm_peak"] = float(np.max(fm[:skip])) if skip else None
 
     # peaks
     for name in ("fh", "fm", "fs", "fe"):
+        if not has(name):
+            continue
         mag = _magnitude(trace, lambda c, name=name: f"{name}{c}")
         out[f"peak_{name}"] = float(np.max(mag))
         out[f"peak_{name}_after_transient"] = float(np.max(mag[after])) if skip < n else None
 
-    # wall
-    if env["model"] == "wall":
-        pen = np.maximum(trace["xs"] - env["wall_x"], 0.0)
-        out["max_penetration"] = float(np.max(pen))
-    else:
-        pen = None
-        out["max_penetration"] = None
+    # the wall (along x, the first task axis)
+    pen = None
+    if has("xs"):
+        if wall:
+            pen = np.maximum(trace["xs"] - env["wall_x"], 0.0)
+            out["max_penetration"] = float(np.max(pen))
+        else:
+            out["max_penetration"] = None
 
-    # steady state over the final window
+    # steady state over the final window (seconds)
     window_start = max(t[-1] - mcfg["steady_window"], 0.0)
     last = t >= window_start
     for col in [f"{c}m" for c in axes] + [f"{c}s" for c in axes] + ["fhx", "fmx", "fsx", "fex"]:
-        out[f"steady_{col}"] = float(np.mean(trace[col][last]))
+        if col in trace:
+            out[f"steady_{col}"] = float(np.mean(trace[col][last]))
     if pen is not None:
         out["steady_penetration"] = float(np.mean(pen[last]))
-    fe_ss, fm_ss = out["steady_fex"], out["steady_fmx"]
-    fh_ss, fs_ss = out["steady_fhx"], out["steady_fsx"]
-    out["steady_contact_force_mismatch"] = (abs(fe_ss - R * fm_ss) / abs(fe_ss)
-                                            if abs(fe_ss) > 1e-9 else None)
-    out["steady_slave_force_mismatch"] = (abs(fs_ss - R * fh_ss) / abs(R * fh_ss)
-                                          if abs(fh_ss) > 1e-9 else None)
+    if has("fe", "fm"):
+        fe_ss, fm_ss = out["steady_fex"], out["steady_fmx"]
+        out["steady_contact_force_mismatch"] = (abs(fe_ss - R * fm_ss) / abs(fe_ss)
+                                                if abs(fe_ss) > 1e-9 else None)
+    if has("fs", "fh"):
+        fh_ss, fs_ss = out["steady_fhx"], out["steady_fsx"]
+        out["steady_slave_force_mismatch"] = (abs(fs_ss - R * fh_ss) / abs(R * fh_ss)
+                                              if abs(fh_ss) > 1e-9 else None)
 
     # Theorem 1's impedance errors over the steady window (needs the velocities)
-    if all(f"v{c}{side}" in trace for c in axes for side in "ms"):
-        z = impedance_errors(trace, scenario)
-        for side, name in (("m", "master"), ("s", "slave")):
+    z = impedance_errors(trace, scenario)
+    for side, name in (("m", "master"), ("s", "slave")):
+        if f"z{side}_x" in z:
             norm = np.sqrt(sum(z[f"z{side}_{c}"] ** 2 for c in axes))
             out[f"rms_impedance_error_{name}"] = _rms(norm[last])
 
     # energy: two-port observers over the whole run
-    if "vxm" in trace:
+    if has("fm", "vm"):
+        out["channel_energy_master"] = float(
+            np.cumsum(_dot(trace, lambda c: f"fm{c}", lambda c: f"v{c}m"))[-1] * dt)
+    if has("fs", "vs"):
+        out["channel_energy_slave"] = float(
+            np.cumsum(-_dot(trace, lambda c: f"fs{c}", lambda c: f"v{c}s"))[-1] * dt)
+    if has("fm", "vm", "fs", "vs", "fh", "fe"):
         flows = energy_flows(trace, dt)
         channel = flows["channel_master"] + flows["channel_slave"]
         tele = flows["teleoperator_hand"] + flows["teleoperator_environment"]
@@ -340,7 +375,7 @@ def compute_metrics(trace, scenario, forward_delay_steps, backward_delay_steps, 
         out["teleoperator_energy_min"] = float(min(np.min(tele), 0.0)) + 0.0
         # the impedance the operator feels in contact, next to the wall's
         fit = None
-        if first_contact is not None and env["model"] == "wall":
+        if first_contact is not None and wall:
             in_contact = np.nonzero((trace["fex"] > 0.0) & (np.arange(n) >= skip))[0]
             if _reference_moves(scenario, t[in_contact], 2.0 * mcfg["position_tolerance"]):
                 fit = felt_impedance(trace, in_contact)
@@ -355,23 +390,33 @@ def compute_metrics(trace, scenario, forward_delay_steps, backward_delay_steps, 
         else:
             out["felt_stiffness"] = out["felt_damping"] = out["felt_fit_r2"] = None
             out["transparency_error"] = None
-        if env["model"] == "wall":
-            out["environment_stiffness"] = env["ke"]
-            out["environment_damping"] = env["be"]
+    if wall and has("fe"):
+        out["environment_stiffness"] = env["ke"]
+        out["environment_damping"] = env["be"]
 
     # settling: positions within position_tolerance, forces within force_tolerance
-    ptol = mcfg["position_tolerance"]
-    signals = [(trace[f"{c}{side}"], ptol) for c in axes for side in "sm"]
-    for col in ("fex", "fhx"):
-        final = abs(float(np.mean(trace[col][last])))
-        signals.append((trace[col], max(FORCE_FLOOR, mcfg["force_tolerance"] * final)))
-    if stable and t[-1] - window_start > 0:
-        settled, settling_time = _settling(t, signals, window_start)
-    else:
-        settled, settling_time = False, None
-    out["settled"] = bool(settled)
-    out["settling_time"] = settling_time
+    if has("xm", "xs", "fe", "fh"):
+        ptol = mcfg["position_tolerance"]
+        signals = [(trace[f"{c}{side}"], ptol) for c in axes for side in "sm"]
+        for col in ("fex", "fhx"):
+            final = abs(float(np.mean(trace[col][last])))
+            signals.append((trace[col], max(FORCE_FLOOR, mcfg["force_tolerance"] * final)))
+        if stable and t[-1] - window_start > 0:
+            settled, settling_time = _settling(t, signals, window_start)
+        else:
+            settled, settling_time = False, None
+        out["settled"] = bool(settled)
+        out["settling_time"] = settling_time
     return {k: _clean(v) for k, v in out.items()}
+
+
+def _columns(group, axes):
+    """The trace columns of a group: ``xm -> xm, ym``, ``fe -> fex, fey``, ``vs -> vxs, vys``."""
+    if group[0] == "v":
+        return [f"v{c}{group[1]}" for c in axes]
+    if group[0] == "f":
+        return [f"{group}{c}" for c in axes]
+    return [f"{c}{group[1]}" for c in axes]
 
 
 def _clean(v):

@@ -8,6 +8,15 @@ direct d-step rollout, the master force (46) and the slave PD (17), the ``fixed`
 master, and P+d. It shares with the compiled path only the scenario wiring (start
 pose, parameters, delays in samples) and the design matrices of section 3.2.
 
+The channel delays each packet by the channel's own delay (``delay.forward``,
+``delay.backward``); the controllers predict over the delays they assume
+(``controller.assumed_*``, the channel's by default), as the compiled halves do. What
+the reference does not model it refuses, in one line naming the key
+(:func:`check_reference`): another arm than the paper's two-link, another controller
+than these three, a channel that is not a constant delay without loss, a force limit,
+and the options of ``adaptive`` beyond the paper (``local_law``, ``estimator``,
+``use_stamps``). It stops where the compiled run stops (the same envelope).
+
 ``tests/test_reference.py`` runs both on the paper scenarios and checks that they agree
 sample by sample. The reference costs O(d) per sample (the rollout) and is slow; use it
 to check, not to study.
@@ -23,7 +32,50 @@ from .controllers.fictitious import slave_model_matrix
 from .models.operator import REFERENCES
 from .simulation import TRACE_COLUMNS
 
-__all__ = ["run_reference"]
+__all__ = ["run_reference", "check_reference", "REFERENCE_CONTROLLERS"]
+
+REFERENCE_CONTROLLERS = ("adaptive", "fixed", "pd-damping")
+"""The controllers the reference writes again."""
+
+# keys of the controllers the reference reads (or that cannot act on the two-link arm,
+# which has no null space: the posture terms); any other key must keep its default
+_MODELLED = {"slave_stiffness", "slave_damping", "force_scale", "force_filter",
+             "assumed_forward", "assumed_backward", "posture_stiffness", "posture_damping",
+             "posture_law", "posture_energy", "covariance", "environment_covariance",
+             "acceleration", "master_stiffness", "master_damping", "space", "gravity"}
+
+
+def check_reference(scenario):
+    """Refuse, in one line naming the key, what the reference does not model.
+
+    Raises :class:`~teledelay.keys.ScenarioError`; returns None for a scenario the
+    reference runs as the compiled loop does.
+    """
+    from .controllers import CONTROLLERS
+    from .keys import ScenarioError
+
+    name = scenario["controller"]["name"]
+    if name not in REFERENCE_CONTROLLERS:
+        raise ScenarioError(f"controller.name: the NumPy reference writes "
+                            f"{', '.join(REFERENCE_CONTROLLERS)} only, not \"{name}\"")
+    for side in ("master", "slave"):
+        if scenario[side]["model"] != "two-link":
+            raise ScenarioError(f"{side}.model: the NumPy reference models the paper's "
+                                f"two-link arm only, not \"{scenario[side]['model']}\"")
+        if scenario[side].get("max_force") is not None:
+            raise ScenarioError(f"{side}.max_force: the NumPy reference has no force limit")
+        if scenario[side].get("engine", "builtin") != "builtin":
+            raise ScenarioError(f"{side}.engine: the NumPy reference is its own plant")
+    delay = scenario["delay"]
+    if delay["model"] != "constant":
+        raise ScenarioError(f"delay.model: the NumPy reference delays by a constant, not "
+                            f"\"{delay['model']}\"")
+    if delay["loss"] != 0.0:
+        raise ScenarioError("delay.loss: the NumPy reference loses no packet")
+    for key in CONTROLLERS[name].keys:
+        if key.name not in _MODELLED and scenario["controller"].get(key.name) != key.default:
+            raise ScenarioError(f"controller.{key.name}: the NumPy reference models the "
+                                f"paper's {key.name} = {key.default!r} only")
 
 
 # --------------------------------------------------------------------------- physics
@@ -339,11 +391,15 @@ def run_reference(loop, samples=None, textbook_rls=False):
     """Run a wired :class:`~teledelay.simulation.Loop` with the reference laws.
 
     Returns the trace (contract columns, plus ``xs_pred`` and ``fe_hat_x`` for the
-    masters that predict) for the first ``samples`` samples (all by default).
+    masters that predict) for the first ``samples`` samples (all by default), up to and
+    including the sample where the run leaves the envelope (as the compiled loop stops).
     ``textbook_rls`` computes (32) before (30) instead of following the compiled
-    kernel's order of operations (see ``_Local.adapt_on_previous``).
+    kernel's order of operations (see ``_Local.adapt_on_previous``). Raises
+    :class:`~teledelay.keys.ScenarioError` for what it does not model
+    (:func:`check_reference`).
     """
     sc, setup = loop.scenario, loop.setup
+    check_reference(sc)
     sim = sc["simulation"]
     dt, substeps = sim["dt"], sim["substeps"]
     n = setup.n_steps if samples is None else min(samples, setup.n_steps)
@@ -352,10 +408,10 @@ def run_reference(loop, samples=None, textbook_rls=False):
     for half in (master, slave):
         if hasattr(half, "local"):
             half.local.textbook = textbook_rls
-    d1, d2 = setup.forward_delay_steps, setup.backward_delay_steps
+    d1, d2 = setup.channel_forward_steps, setup.channel_backward_steps  # the channel's own
     forward = collections.deque([(-1 - i, loop.master.rest_packet) for i in range(d1)][::-1])
     backward = collections.deque([(-1 - i, loop.slave.rest_packet) for i in range(d2)][::-1])
-    y = loop.y0.copy()
+    y = np.concatenate([setup.master.q0, np.zeros(2), setup.slave.q0, np.zeros(2)])
     qdd_m = np.zeros(2)
     qdd_s = np.zeros(2)
     out = {c: np.zeros(n) for c in TRACE_COLUMNS}
@@ -375,6 +431,19 @@ def run_reference(loop, samples=None, textbook_rls=False):
             out[col][k] = v
         for name, v in getattr(master, "signals", {}).items():
             extra[name][k] = v
+        if _outside(sim, y, chi_m, chi_s, (f_h, f_m, f_s, f_e)):
+            n = k + 1
+            break
         y = plant.step(t, y, tau_m, tau_s, dt, substeps)
     out.update(extra)
-    return out
+    return {c: v[:n] for c, v in out.items()}
+
+
+def _outside(sim, y, chi_m, chi_s, forces):
+    """The envelope of the compiled record: a non-finite state, a tip faster than
+    ``simulation.max_speed``, a force component beyond ``simulation.max_force``."""
+    if not np.all(np.isfinite(y)):
+        return True
+    if not (np.hypot(*chi_m[2:4]) <= sim["max_speed"] and np.hypot(*chi_s[2:4]) <= sim["max_speed"]):
+        return True
+    return not all(np.all(np.abs(f) <= sim["max_force"]) for f in forces)

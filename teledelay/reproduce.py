@@ -2,7 +2,7 @@
 
 import pathlib
 
-from .result import _atomic_write, write_run
+from .result import atomic_write, write_run
 from .batch import simulate_many
 
 __all__ = ["reproduce", "STUDY", "TABLE_METRICS", "metrics_table"]
@@ -92,5 +92,5 @@ def reproduce(out_dir, overrides=None, progress=print):
             "Proposed method: `adaptive`; compared method: `pd-damping` (P+d, standing in for "
             "the paper's reference [13]). Alignments and windows: see `teledelay.metrics`.\n\n"
             + metrics_table(columns))
-    _atomic_write(out / "metrics.md", lambda fh: fh.write(text))
+    atomic_write(out / "metrics.md", lambda fh: fh.write(text))
     return results

@@ -54,7 +54,7 @@ class Result:
                 f"samples={self.metrics['samples']} stable={self.stable}>")
 
 
-def _atomic_write(path, writer, mode="w"):
+def atomic_write(path, writer, mode="w"):
     """Write through a temporary file beside ``path`` and rename it into place."""
     path = pathlib.Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
@@ -121,7 +121,7 @@ def write_trace_csv(result, path):
         fh.write(",".join(columns) + "\n")
         np.savetxt(fh, data, delimiter=",", fmt="%.10g")
 
-    _atomic_write(path, writer)
+    atomic_write(path, writer)
 
 
 def write_run(result, out_dir, plot=True):
@@ -131,9 +131,9 @@ def write_run(result, out_dir, plot=True):
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_trace_csv(result, out / "trace.csv")
-    _atomic_write(out / "metrics.json",
+    atomic_write(out / "metrics.json",
                   lambda fh: fh.write(json.dumps(result.metrics, indent=2) + "\n"))
-    _atomic_write(out / "scenario.toml", lambda fh: fh.write(to_toml(result.scenario)))
+    atomic_write(out / "scenario.toml", lambda fh: fh.write(to_toml(result.scenario)))
     if plot:
         from .plots import plot_run
 

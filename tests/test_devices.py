@@ -47,8 +47,7 @@ DEVICES = [pytest.param("master", _simulated_master, id="SimulatedArm-master"),
 def _true_dynamics(loop, side, q, qd=None):
     """(M(q), C(q, qd) qd + g(q), J(q)) of the side's arm with the plant's true
     parameters (at rest without ``qd``: the bias is the gravity torque)."""
-    w = loop.world
-    theta = np.array(w.master_theta if side == "master" else w.slave_theta)
+    theta = np.array((loop.master_model if side == "master" else loop.slave_model).theta)
     arm = loop.setup.master if side == "master" else loop.setup.slave
     M, g, J = np.zeros((2, 2)), np.zeros(2), np.zeros((2, 2))
     two_link.mass_matrix(theta, q, M)
@@ -69,7 +68,7 @@ def test_every_shipped_device_satisfies_the_interface(side, make):
     lim = dev.limits
     assert isinstance(lim, DeviceLimits)
     assert lim.max_torque.shape == (2,) and np.all(lim.max_torque > 0)
-    assert lim.max_force == loop.world.max_force and lim.max_speed == loop.world.max_speed
+    assert lim.max_force == loop.envelope.max_force and lim.max_speed == loop.envelope.max_speed
     dev.prepare()
     s = dev.read(0.0)
     assert isinstance(s, DeviceState)

@@ -36,10 +36,12 @@ def test_an_edit_changes_the_stamps_of_its_dependents_only(tmp_path, monkeypatch
     edited = dict(mods, **{"teledelay.controllers.rls": copy})
     monkeypatch.setattr(_jit, "_modules", lambda: edited)
     _jit.dependency_stamp.cache_clear()
+    _jit._source.cache_clear()  # the sources are read once per process
     try:
         after = {n: _jit.dependency_stamp(str(mods[n])) for n in names}
     finally:
         _jit.dependency_stamp.cache_clear()
+        _jit._source.cache_clear()
     assert after["teledelay.controllers.rls"] != before["teledelay.controllers.rls"]
     assert after["teledelay.controllers.local"] != before["teledelay.controllers.local"]
     assert after["teledelay.models.environment"] == before["teledelay.models.environment"]
@@ -277,14 +279,14 @@ def test_the_plant_counts_no_references():
     times); this fails when the option is undone."""
     import numba
 
-    from teledelay import simulation
-    from teledelay.scenario import load_scenario
+    from teledelay.plants import rigid
+    from teledelay.simulation import Simulator
 
-    sim = simulation.Simulator(simulation.build_loop(load_scenario("paper-fig3")))
-    options = {k: v for k, v in simulation._rk4.targetoptions.items()
+    plant = Simulator("paper-fig3").master_plant
+    options = {k: v for k, v in rigid.rk4_step.targetoptions.items()
                if k not in ("cache", "nopython")}
-    fresh = numba.njit(**options)(simulation._rk4.py_func)  # one RK4 step: four plant evaluations
-    fresh(sim.loop.world, 0.0, sim.y, 2.5e-4, sim.wires.tau_m, sim.wires.tau_s, sim.scratch)
+    fresh = numba.njit(**options)(rigid.rk4_step.py_func)  # one RK4 step: four evaluations
+    fresh(plant.model, plant.data, 0.0, 2.5e-4)
     body = _native_body(fresh)
     assert "@NRT_" not in body
     assert "cos" in body  # the arm's dynamics are inside it
@@ -356,6 +358,8 @@ for controller in CONTROLLERS:
                        overrides={"simulation.duration": 0.01})
 teledelay.simulate("planar-3link", overrides={"simulation.duration": 0.01})
 teledelay.simulate("paper-fig3", overrides={"simulation.duration": 0.01,
+                                            "slave.engine": "mujoco"})
+teledelay.simulate("paper-fig3", overrides={"simulation.duration": 0.01,
                                             "controller.estimator": "contact",
                                             "controller.use_stamps": True})
 master, slave = teledelay.controller_halves("paper-fig3")
@@ -370,17 +374,22 @@ print(json.dumps(found))
 """
 
 
+@pytest.mark.slow
 def test_no_kernel_without_the_runtime_returns_an_array(tmp_path):
     """A kernel compiled without the runtime must return no array, alone or in a tuple
     (``_jit.kernel``). Checked on every kernel compiled by runs of every controller,
-    a chain arm, the contact estimator and the stamped predictor, and by stepping the
-    halves from Python. They run in a process of their own with an empty compile cache:
-    a kernel loaded from the cache has types for its entry point only, and the kernels
-    compiled into it would go unchecked (with a warm cache this saw 25, not all)."""
+    a chain arm, the MuJoCo slave, the contact estimator and the stamped predictor, and
+    by stepping the halves from Python. They run in a process of their own with an empty
+    compile cache: a kernel loaded from the cache has types for its entry point only, and
+    the kernels compiled into it would go unchecked (with a warm cache this saw 25, not
+    all). It compiles everything: 616 s on a loaded two-core machine, so it is slow; the
+    default suite reads the same rule from the sources (``tests/test_kernel_rules.py``)."""
     import json
 
     pytest.importorskip("pinocchio", reason="the walk runs planar-3link, a URDF arm: "
                         "needs the robots extra")
+    pytest.importorskip("mujoco", reason="the walk runs the MuJoCo slave: needs the "
+                        "mujoco extra")
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
     done = subprocess.run([sys.executable, "-c", _RETURN_TYPES, os.path.dirname(__file__)],
                           capture_output=True, text=True, env=env)
@@ -405,3 +414,24 @@ def test_every_kernel_of_the_package_runs_without_the_runtime_but_the_allocating
                           "teledelay.controllers.rls._rls_update_blas",
                           "teledelay.models.arm.base_parameters"}
     assert counted > 100
+
+
+def test_an_index_naming_a_type_this_process_cannot_import_is_taken_as_empty():
+    """A controller defined in a script puts its own types into the loop's index; a
+    process that cannot import them (another script, ``teledelay run``) failed on the
+    whole index with the unpickling error. In the package's cache it is stale instead
+    (the loop compiles again); elsewhere numba's behaviour is kept."""
+    import types
+
+    from numba.core import caching
+
+    def unreadable(self):
+        raise ModuleNotFoundError("No module named 'my_lab_controller'")
+
+    load = _jit._tolerant(unreadable)
+    inside = types.SimpleNamespace(_index_path=os.path.join(_jit.cache_dir, "x", "f.nbi"))
+    assert load(inside) == {}
+    outside = types.SimpleNamespace(_index_path="/elsewhere/f.nbi")
+    with pytest.raises(ModuleNotFoundError):
+        load(outside)
+    assert caching.IndexDataCacheFile._load_index.teledelay_tolerant is True

@@ -20,6 +20,7 @@ from teledelay.channel.models import make_schedules
 from teledelay.live.channel import EmulatedChannel
 from teledelay.live.loopback import _read_csv, free_ports
 from teledelay.live.wire import DATA, HEADER, decode, encode, parse_address
+from teledelay.metrics import METRIC_NAMES
 from teledelay.scenario import load_scenario
 from teledelay.simulation import build_loop
 
@@ -163,7 +164,14 @@ def test_a_master_alone_trips_the_watchdog_commands_no_force_and_exits(tmp_path)
     assert np.any(trace["fmx"][:tripped[0]] != 0.0)
     assert np.all(np.isfinite(trace["xm"])) and np.all(np.isfinite(trace["qm1"]))
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["side"] == "master" and metrics["watchdog_trips"] == 1
+    # run's function, names and windows on the master's columns: no metric that needs
+    # the slave's, none outside the names of metrics.json
+    assert metrics["samples"] == 1500 and metrics["controller"] == "adaptive"
+    assert set(metrics) <= set(METRIC_NAMES) and "rms_position_error" not in metrics
+    window = load_scenario("paper-fig3")["metrics"]["steady_window"]  # s, as run's
+    tail = trace["t"] >= trace["t"][-1] - window
+    assert metrics["steady_fmx"] == pytest.approx(np.mean(trace["fmx"][tail]), abs=1e-15)
+    assert "max_penetration" not in metrics  # the slave's
     for name in ("scenario.toml", "trace.csv", "metrics.json"):
         assert (out / name).is_file()
 
@@ -182,8 +190,9 @@ def test_a_non_finite_measurement_stops_the_station_in_its_safe_state(tmp_path):
     assert trace["t"].size == 201  # what was recorded up to the fault is kept
     assert trace["fsx"][200] == 0.0 and trace["fsy"][200] == 0.0
     loop = json.loads((out / "loop.json").read_text())
-    assert loop["status"] == "fault" and loop["slave"]["samples"] == 201
-    assert json.loads((out / "metrics.json").read_text())["status"] == "fault"
+    assert loop["status"] == "non-finite state" and loop["slave"]["samples"] == 201
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["status"] == "non-finite state" and metrics["stable"] is False
 
 
 @pytest.mark.parametrize("args, names", [

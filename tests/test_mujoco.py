@@ -9,15 +9,14 @@ mujoco = pytest.importorskip("mujoco")
 
 import teledelay  # noqa: E402
 from teledelay.devices import SimulatedArm  # noqa: E402
-from teledelay.engines import run_python_loop  # noqa: E402
-from teledelay.engines.mujoco_loop import run_mujoco_loop  # noqa: E402
 from teledelay.engines.mujoco_slave import (INTEGRATOR, MujocoArm, rendered_wall,  # noqa: E402
                                             slave_mjcf, to_relative)
 from teledelay.keys import ScenarioError  # noqa: E402
 from teledelay.models import arm as two_link  # noqa: E402
 from teledelay.models.environment import contact_force, make_environment  # noqa: E402
 from teledelay.scenario import load_scenario  # noqa: E402
-from teledelay.simulation import build_loop, run_loop  # noqa: E402
+from teledelay.schedule import run_devices  # noqa: E402
+from teledelay.simulation import Simulator, build_loop, make_plant, run_loop  # noqa: E402
 
 X0 = np.array([-0.1, 0.25])
 
@@ -114,15 +113,18 @@ def test_press_test_renders_the_wall_stiffness(ke, be):
     assert fe[0] == pytest.approx(force, rel=1e-3)
 
 
-def test_the_python_runner_with_the_builtin_slave_is_run_loop():
+def test_the_schedule_run_as_python_on_two_simulated_arms_is_run_loop():
+    """The one schedule, run as Python over two devices, gives the compiled run's
+    records bit for bit."""
     sc = load_scenario("paper-fig3", overrides={"simulation.duration": 1.5})
     expected = run_loop(build_loop(sc))
     loop = build_loop(sc)
-    got = run_python_loop(loop, SimulatedArm(loop, "slave"))
-    assert got.n == expected.n and got.status == expected.status == 0
-    np.testing.assert_array_equal(got.trace, expected.trace)
-    np.testing.assert_array_equal(got.master_log, expected.master_log)
-    np.testing.assert_array_equal(got.slave_log, expected.slave_log)
+    n, status, trace, mlog, slog = run_devices(loop, SimulatedArm(loop, "master"),
+                                               SimulatedArm(loop, "slave"))
+    assert n == expected.n == 1500 and status == expected.status == 0
+    np.testing.assert_array_equal(trace, expected.trace)
+    np.testing.assert_array_equal(mlog, expected.master_log)
+    np.testing.assert_array_equal(slog, expected.slave_log)
 
 
 @pytest.mark.parametrize("integrator", ["implicitfast", "RK4"])
@@ -151,21 +153,31 @@ def test_the_compiled_mujoco_loop_is_the_python_loop_of_step_calls(integrator):
                                                 "environment.wall_x": 0.02,
                                                 "slave.engine": "mujoco"})
     loop = build_loop(sc)
-    reference = run_python_loop(loop, MujocoArm.from_loop(loop, integrator))
-    loop = build_loop(sc)
-    fast = run_mujoco_loop(loop, MujocoArm.from_loop(loop, integrator))
+    n, status, trace, mlog, slog = run_devices(loop, SimulatedArm(loop, "master"),
+                                               MujocoArm.from_loop(loop, integrator))
+    fast = _mujoco_run(sc, integrator)
     fe = loop.trace_layout.columns.index("fex")
-    assert reference.trace[:, fe].max() > 0.05  # the wall was touched
-    np.testing.assert_allclose(fast.trace, reference.trace, rtol=1e-9, atol=1e-10)
-    np.testing.assert_allclose(fast.slave_log, reference.slave_log, rtol=1e-9, atol=1e-10)
+    assert n == fast.n == 1500 and status == fast.status == 0
+    assert trace[:, fe].max() > 0.05  # the wall was touched
+    np.testing.assert_allclose(fast.trace, trace, rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(fast.slave_log, slog, rtol=1e-9, atol=1e-10)
+
+
+def _mujoco_run(sc, integrator):
+    """The compiled run of ``sc`` with a MuJoCo slave of ``integrator``."""
+    sc = dict(sc, slave=dict(sc["slave"], engine="mujoco"))
+    sim = Simulator(build_loop(sc))
+    if integrator != INTEGRATOR:  # the scenario has no key for it: a plant of the other
+        sim.slave_plant, owner = make_plant(sim.loop, "slave", integrator)
+        sim.owners.append(owner)
+    return sim.advance().raw()
 
 
 def test_a_free_motion_with_mujoco_rk4_is_the_builtin_plant():
     sc = load_scenario("paper-fig3", overrides={"simulation.duration": 3.0,
                                                 "environment.model": "free"})
     expected = run_loop(build_loop(sc))
-    loop = build_loop(sc)
-    got = run_mujoco_loop(loop, MujocoArm.from_loop(loop, "RK4"))
+    got = _mujoco_run(sc, "RK4")
     np.testing.assert_allclose(got.trace, expected.trace, rtol=0, atol=1e-10)
 
 

@@ -3,22 +3,22 @@
 import numpy as np
 
 from teledelay.models.arm import base_parameters, mechanical_energy
+from teledelay.models.arms import make_two_link
 from teledelay.models.environment import make_environment
 from teledelay.models.operator import make_operator
-from teledelay.models.arms import make_two_link
-from teledelay.signals import TraceLayout
-from teledelay.simulation import World, _make_scratch, integrate_plant, plant_layout
+from teledelay.plants.rigid import RigidArmModel, make_rigid_arm, rigid_advance
 
 
 def free_world(g, substeps=4, dt=1e-3, kh=0.0, bh=0.0):
+    """The two rigid-arm plants of a loop, the hand (of stiffness ``kh``, damping ``bh``,
+    holding still at the start) on the master, free space around the slave."""
     theta = tuple(base_parameters(0.2, 0.2, 0.2, 0.2, g))
     x0 = (0.0, 0.0)
     op = make_operator(kh, bh, [0.0, 0.0], "none")
-    trace = TraceLayout(2, 2, 2)
-    return World(make_two_link(0.2, 0.2), theta, x0, make_two_link(0.2, 0.2), theta, x0, op,
-                 make_environment("free"), dt, substeps, 10.0, 1e4,
-                 plant_layout(2, 2).offsets("PlantOffsets"), trace.offsets(),
-                 tuple(trace.layout.offset(g) for g in TraceLayout.FORCES)), theta
+    master = RigidArmModel(make_two_link(0.2, 0.2), theta, x0, op, 1.0, dt, substeps)
+    slave = RigidArmModel(make_two_link(0.2, 0.2), theta, x0, make_environment("free"), -1.0,
+                          dt, substeps)
+    return (master, slave), theta
 
 
 def energy(theta, y):
@@ -27,10 +27,14 @@ def energy(theta, y):
 
 
 def run(world, y, seconds):
-    sc = _make_scratch(2, 2, 2)
-    zero = np.zeros(2)
-    for k in range(int(round(seconds / world.dt))):
-        integrate_plant(world, k * world.dt, y, zero, zero, sc)
+    """Both arms from ``y = [q_m, qd_m, q_s, qd_s]`` for ``seconds`` at zero torque."""
+    plants = [make_rigid_arm(model, y[4 * i:4 * i + 2], y[4 * i + 2:4 * i + 4])
+              for i, model in enumerate(world)]
+    dt = world[0].dt
+    for k in range(int(round(seconds / dt))):
+        for p in plants:
+            rigid_advance(p, k * dt)
+    y[:] = np.concatenate([p.data.y for p in plants])
     return y
 
 

@@ -140,24 +140,20 @@ def _run_balance(scenario, energy, seconds, offset=0.0):
         half.params = half.params._replace(local=lp)
         half.state = half.state._replace(local=ls)
         arms[side] = (arm, ls, urdf_arm(sc[side], sc["simulation"]["gravity"], where=side))
-    nm, ns = setup.master.n, setup.slave.n
-    cut = {"master": (0, nm, nm, 2 * nm),
-           "slave": (2 * nm, 2 * nm + ns, 2 * nm + ns, 2 * nm + 2 * ns)}
     sim = teledelay.simulation.Simulator(loop)
+    plants = {"master": sim.master_plant, "slave": sim.slave_plant}  # y = [q, qd] each
     for side, (arm, ls, robot) in arms.items():  # start off the posture, tip where it was
-        a0, a1 = cut[side][:2]
         null = np.linalg.svd(robot.jacobian(arm.q0))[2][-1]
-        sim.y[a0:a1] += offset * null
+        plants[side].data.y[:arm.n] += offset * null
     kp, kd = g["posture_stiffness"], g["posture_damping"]
     rec = {side: {"E": [], "Ed": [], "Ed_euclid": [], "tank": [], "beta": [], "mismatch": 0.0}
            for side in arms}
     while not sim.done:
-        y = sim.y.copy()
+        y = {side: p.data.y.copy() for side, p in plants.items()}
         sim.advance(1)
-        y1 = sim.y
         for side, (arm, ls, robot) in arms.items():
-            a0, a1, v0, v1 = cut[side]
-            q, qd, dq = y[a0:a1], y[v0:v1], y1[a0:a1] - y[a0:a1]
+            n, y0, y1 = arm.n, y[side], plants[side].data.y
+            q, qd, dq = y0[:n], y0[n:], y1[:n] - y0[:n]
             tank = ls.tank[0]  # T_k: booked up to the last period, used for beta_k
             beta = 1.0 if energy == np.inf else min(1.0, max(0.0, tank / (RAMP * energy)))
             M, J = robot.mass_matrix(q), robot.jacobian(q)

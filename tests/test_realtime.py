@@ -6,7 +6,9 @@ import pytest
 import teledelay
 from teledelay.channel import channel_receive, channel_send
 from teledelay.scenario import load_scenario
-from teledelay.simulation import _derivative, _make_scratch, build_loop, integrate_plant, run_loop
+from teledelay.controllers.base import make_meas
+from teledelay.plants import plant_advance, plant_command, plant_sense
+from teledelay.simulation import build_loop, make_plant, run_loop
 
 
 @pytest.mark.parametrize("controller", ["adaptive", "fixed", "pd-damping"])
@@ -16,30 +18,32 @@ def test_a_python_loop_of_step_calls_reproduces_the_simulation(controller):
     expected = run_loop(build_loop(sc)).trace
     loop = build_loop(sc)  # fresh halves and channels
     master, slave = loop.master, loop.slave
-    w, y, scratch = loop.world, loop.y0.copy(), _make_scratch(2, 2, 2)
-    dy = np.zeros(8)
-    qdd_m = qdd_s = np.zeros(2)
-    tau_m, tau_s = np.zeros(2), np.zeros(2)
+    pm, _ = make_plant(loop, "master")
+    ps, _ = make_plant(loop, "slave")
+    meas_m, meas_s = make_meas(2, 2), make_meas(2, 2)
+    xm, vm, xs, vs = (np.zeros(2) for _ in range(4))
     rx_m = np.zeros(loop.backward.buffer.shape[1])
     rx_s = np.zeros(loop.forward.buffer.shape[1])
     expected = expected[:, :13]
     got = np.zeros_like(expected)
+    dt = loop.setup.dt
     for k in range(loop.setup.n_steps):
-        t = k * w.dt
-        _derivative(w, t, y, tau_m, tau_s, dy, scratch)       # sensors
-        f_h, f_e = scratch.f_h.copy(), scratch.f_e.copy()
-        xm, xs = scratch.x_m.copy(), scratch.x_s.copy()
+        t = k * dt
+        plant_sense(pm, t, meas_m, xm, vm)                     # sensors
+        plant_sense(ps, t, meas_s, xs, vs)
         step_m = channel_receive(loop.backward, k, rx_m)
         step_s = channel_receive(loop.forward, k, rx_s)
-        cm = master.step(teledelay.Measurements(y[0:2], y[2:4], qdd_m, f_h, rx_m, step_m))
-        cs = slave.step(teledelay.Measurements(y[4:6], y[6:8], qdd_s, f_e, rx_s, step_s))
-        tau_m, tau_s = cm.tau.copy(), cs.tau.copy()
+        cm = master.step(teledelay.Measurements(meas_m.q, meas_m.qd, meas_m.qdd, meas_m.force,
+                                                rx_m, step_m))
+        cs = slave.step(teledelay.Measurements(meas_s.q, meas_s.qd, meas_s.qdd, meas_s.force,
+                                               rx_s, step_s))
         channel_send(loop.forward, k, cm.packet)
         channel_send(loop.backward, k, cs.packet)
-        _derivative(w, t, y, tau_m, tau_s, dy, scratch)       # accelerometers at t_k+
-        qdd_m, qdd_s = dy[2:4].copy(), dy[6:8].copy()
-        got[k] = [t, *xm, *xs, *f_h, *cm.force, *cs.force, *f_e]
-        integrate_plant(w, t, y, tau_m, tau_s, scratch)
+        got[k] = [t, *xm, *xs, *meas_m.force, *cm.force, *cs.force, *meas_s.force]
+        plant_command(pm, cm.tau, meas_m)                      # accelerometers at t_k+
+        plant_command(ps, cs.tau, meas_s)
+        plant_advance(pm, t)
+        plant_advance(ps, t)
     np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-14)
     assert master.k == slave.k == loop.setup.n_steps
 

@@ -16,6 +16,7 @@ order for that one update.
 import numpy as np
 import pytest
 
+from teledelay.keys import ScenarioError
 from teledelay.reference import run_reference
 from teledelay.scenario import load_scenario
 from teledelay.simulation import TRACE_COLUMNS, build_loop, run_loop
@@ -27,17 +28,19 @@ VECTORS = {"master position": ("xm", "ym"), "slave position": ("xs", "ys"),
 
 def disagreement(scenario, controller, overrides, textbook_rls=False):
     sc = load_scenario(scenario, controller=controller, overrides=overrides)
-    raw = run_loop(build_loop(sc))
+    loop = build_loop(sc)
+    raw = run_loop(loop)
     compiled = {c: raw.trace[:, i] for i, c in enumerate(TRACE_COLUMNS)}
     reference = run_reference(build_loop(sc), textbook_rls=textbook_rls)
-    assert raw.status == 0 and raw.n == len(reference["t"])
+    assert raw.n == len(reference["t"])
     out = {}
     for name, (cx, cy) in VECTORS.items():
         err = np.hypot(compiled[cx] - reference[cx], compiled[cy] - reference[cy])
         scale = np.max(np.hypot(reference[cx], reference[cy]))
         out[name] = float(np.max(err) / scale) if scale > 0 else float(np.max(err))
     if "xs_pred" in reference:
-        err = np.max(np.abs(raw.master_log[:, 2] - reference["xs_pred"]))
+        predicted = raw.master_log[:, loop.master.signals.index("xs_pred")]
+        err = np.max(np.abs(predicted - reference["xs_pred"]))
         out["prediction"] = float(err / np.max(np.abs(reference["xs_pred"])))
     return out
 
@@ -52,6 +55,57 @@ CASES = [("paper-fig3", {"simulation.dt": 0.01}), ("paper-fig4", {"simulation.dt
 def test_compiled_and_reference_agree_sample_by_sample(scenario, overrides, controller):
     for name, rel in disagreement(scenario, controller, overrides).items():
         assert rel <= 1e-9, (name, rel)
+
+
+def test_the_reference_delays_by_the_channel_and_predicts_by_the_assumed_delay():
+    """The channel holds each packet for the channel's delay (0.4 s here) while the
+    master predicts over the delay it assumes (0.3 s). The reference used to delay its
+    channel by the assumed delay too: it then disagreed with the compiled loop by 8.6 %
+    of the slave's motion and 36 % of the peak contact force."""
+    overrides = {"simulation.dt": 0.01, "simulation.duration": 6.0,
+                 "controller.assumed_forward": 0.3}
+    for name, rel in disagreement("paper-fig3", "adaptive", overrides).items():
+        assert rel <= 1e-9, (name, rel)
+
+
+def test_the_reference_stops_where_the_compiled_run_leaves_the_envelope():
+    """Both stop at the sample the master's tip outran 0.125 m/s, and agree up to it (the
+    slave's force is rounding noise then, nothing having arrived: compared in N)."""
+    overrides = {"simulation.dt": 0.01, "simulation.max_speed": 0.125}
+    sc = load_scenario("paper-fig3", controller="pd-damping", overrides=overrides)
+    raw = run_loop(build_loop(sc))
+    reference = run_reference(build_loop(sc))
+    assert raw.status == 2 and 3 < raw.n < 2000
+    assert len(reference["t"]) == raw.n
+    for i, column in enumerate(TRACE_COLUMNS):
+        np.testing.assert_allclose(raw.trace[:, i], reference[column], rtol=1e-9, atol=1e-12,
+                                   err_msg=column)
+
+
+@pytest.mark.parametrize("controller, key, value", [
+    ("adaptive", "controller.local_law", "zoh"),
+    ("adaptive", "controller.estimator", "contact"),
+    ("adaptive", "controller.use_stamps", True),
+    ("adaptive", "slave.max_force", 1.0),
+    ("fixed", "master.max_force", 1.0),
+    ("pd-damping", "delay.model", "jitter"),
+    ("adaptive", "delay.loss", 0.1),
+    ("smith", "controller.name", None),
+    ("adaptive", "slave.engine", "mujoco"),
+])
+def test_the_reference_refuses_what_it_does_not_model_in_one_line(controller, key, value):
+    overrides = {} if value is None else {key: value}
+    loop = build_loop(load_scenario("paper-fig3", controller=controller, overrides=overrides))
+    with pytest.raises(ScenarioError) as err:
+        run_reference(loop, samples=5)
+    assert str(err.value).startswith(f"{key}: ") and "\n" not in str(err.value)
+
+
+def test_the_reference_refuses_a_urdf_arm():
+    pytest.importorskip("pinocchio")
+    loop = build_loop(load_scenario("planar-3link", controller="adaptive"))
+    with pytest.raises(ScenarioError, match=r"^master\.model: "):
+        run_reference(loop, samples=5)
 
 
 @pytest.mark.parametrize("scenario", ["paper-fig3", "paper-fig4"])

@@ -244,7 +244,7 @@ def test_the_temporary_parquet_file_is_unique_and_beside_the_results(tmp_path, m
     monkeypatch.setattr(os, "fsync", lambda fd: (synced.append(len(renamed)), real_fsync(fd)))
     row = {"id": "x", "controller": "adaptive", "delay.both": 0.1, "status": "ok"}
     for _ in range(2):
-        storage._write_parquet([row], spec, tmp_path / "results.parquet")
+        storage.write_parquet([row], spec, tmp_path / "results.parquet")
     assert len(renamed) == 2 and renamed[0][0] != renamed[1][0]
     assert all(os.path.dirname(src) == str(tmp_path) for src, _ in renamed)
     assert all(dst == str(tmp_path / "results.parquet") for _, dst in renamed)

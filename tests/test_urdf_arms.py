@@ -129,7 +129,7 @@ def test_a_planar_three_link_slave_resolves_its_defaults():
     assert sc["master"]["task"] == "xy" and len(sc["master"]["posture"]) == 3
     loop = teledelay.simulation.build_loop(sc)
     assert loop.setup.master.n == 3 and loop.setup.l == 2
-    np.testing.assert_allclose(loop.y0[:0], [])
+    assert loop.master_model.x0 == tuple(loop.setup.master.x0) and loop.slave_model.sign == -1.0
     assert loop.trace_layout.columns[:13] == teledelay.TRACE_COLUMNS
     panda = load_scenario("panda-wall")
     assert len(panda["master"]["start"]) == 3 and panda["operator"]["target"] == [0.2, 0.0, 0.0]

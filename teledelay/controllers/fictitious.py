@@ -23,7 +23,6 @@ laws shared by the ``adaptive`` and ``fixed`` controllers.
 from collections import namedtuple
 
 import numpy as np
-import scipy.linalg
 
 from .._jit import kernel
 
@@ -69,6 +68,8 @@ def impedance_discretization(m, b, dt, l=2):
     a[0:l, l:2 * l] = np.eye(l)
     a[l:2 * l, l:2 * l] = -(b / m) * np.eye(l)
     a[l:2 * l, 2 * l:3 * l] = np.eye(l) / m
+    import scipy.linalg  # on use: SciPy takes a third of a second to import
+
     e = scipy.linalg.expm(a * dt)
     return np.ascontiguousarray(e[0:2 * l, 0:2 * l]), np.ascontiguousarray(e[0:2 * l, 2 * l:3 * l])
 

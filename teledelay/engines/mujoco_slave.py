@@ -63,16 +63,16 @@ The contact force
     (:func:`teledelay.models.environment.contact_force`: positive when the wall pushes
     back, ``f_e = -F_wall->tip``), in the task's (x, y). It is read at ``t_k`` under the
     torque held over the previous period (MuJoCo's soft contact depends on the
-    acceleration, so on the torque, through ``m_a``). The compiled loop
-    (:mod:`teledelay.engines.mujoco_loop`) reads the same force from
+    acceleration, so on the torque, through ``m_a``). The compiled plant
+    (:mod:`teledelay.plants.mujoco`) reads the same force from
     ``qfrc_constraint`` instead.
 
 The loop
-    :class:`MujocoArm` is a :class:`~teledelay.devices.Device`: the reference loop of
-    ``half.step`` calls (:mod:`teledelay.engines.python_loop`) and ``teledelay live``'s
-    slave station (:mod:`teledelay.live.station`) drive it through that interface; the
-    compiled loop of ``teledelay run`` (:mod:`teledelay.engines.mujoco_loop`) makes the
-    same MuJoCo calls on its ``mjModel`` / ``mjData`` from compiled code. The master keeps
+    :class:`MujocoArm` is a :class:`~teledelay.devices.Device`: the sample schedule run
+    as Python (:func:`teledelay.schedule.run_devices`) and ``teledelay live``'s slave
+    station (:mod:`teledelay.live.station`) drive it through that interface; the
+    compiled plant of ``teledelay run`` (:mod:`teledelay.plants.mujoco`) makes the same
+    MuJoCo calls on its ``mjModel`` / ``mjData`` from compiled code. The master keeps
     the builtin plant. Per control period MuJoCo runs
     one ``mj_forward`` under the new torque (the accelerometer, ``qacc`` at ``t_k+``),
     ``substeps`` steps (the first one from that ``mj_forward``, with ``mj_implicit`` or
@@ -82,7 +82,7 @@ The loop
 
 import numpy as np
 
-from ..devices import Device, DeviceLimits, DeviceState
+from ..devices.base import Device, DeviceLimits, DeviceState
 from ..models.environment import MODELS as ENVIRONMENT_MODELS
 
 __all__ = ["MujocoArm", "MujocoSlave", "slave_mjcf", "wall_solref", "IMPEDANCE", "TIP_RADIUS",
@@ -220,7 +220,7 @@ class MujocoArm(Device):
     under the new torque). :meth:`advance` runs the period: ``substeps`` MuJoCo steps,
     the first from the command's ``mj_forward`` (``mj_implicit`` or ``mj_RungeKutta``,
     what ``mj_step`` does after its own ``mj_forward``), then one ``mj_forward`` for the
-    next sample's sensors. The compiled loop of :mod:`teledelay.engines.mujoco_loop`
+    next sample's sensors. The compiled plant of :mod:`teledelay.plants.mujoco`
     runs the same calls on the same ``mjModel`` / ``mjData``.
 
     Parameters
@@ -301,13 +301,12 @@ class MujocoArm(Device):
             raise ScenarioError("slave.engine: \"mujoco\" supports the two-link slave only "
                                 f"(slave.model = \"{section['model']}\")")
         sim = sc["simulation"]
-        w = loop.world
+        model, env = loop.slave_model, loop.envelope
         self = cls(section["m1"], section["m2"], section["l1"], section["l2"],
-                   sim["gravity"], sim["dt"], sim["substeps"], w.environment,
-                   w.slave_x0, loop.setup.l, integrator,
-                   DeviceLimits(np.full(2, np.inf), float(w.max_force), float(w.max_speed)))
-        o = w.plant
-        self.set_state(loop.y0[o.q_s:o.q_s + 2], loop.y0[o.qd_s:o.qd_s + 2])
+                   sim["gravity"], sim["dt"], sim["substeps"], model.load, model.x0,
+                   loop.setup.l, integrator,
+                   DeviceLimits(np.full(2, np.inf), float(env.max_force), float(env.max_speed)))
+        self.set_state(loop.setup.slave.q0, np.zeros(2))
         return self
 
     # ------------------------------------------------------------ state and torque

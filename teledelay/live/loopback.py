@@ -113,6 +113,7 @@ def run_live(args, scenario, out, watchdog=None, sync_timeout=60.0, stream=None)
 def _run_live(args, scenario, out, watchdog, sync_timeout, stream, stop):
     from ..metrics import compute_metrics, impedance_errors
     from ..result import Result, write_run
+    from ..schedule import is_stable
     from ..simulation import build_loop, simulate
 
     out = pathlib.Path(out)
@@ -177,7 +178,7 @@ def _run_live(args, scenario, out, watchdog, sync_timeout, stream, stop):
     trace = merge_traces(columns, traces["master"], traces["slave"])
     trace.update(impedance_errors(trace, scenario))  # the columns run derives too
     statuses = {side: parts[side]["status"] for side in parts}
-    stable = all(s != "unstable" for s in statuses.values())
+    stable = all(is_stable(s) for s in statuses.values())
     status = ("completed" if all(s == "completed" for s in statuses.values()) else
               ", ".join(f"{side} {s}" for side, s in statuses.items() if s != "completed"))
     metrics = compute_metrics(trace, scenario, loop.setup.channel_forward_steps,
@@ -220,9 +221,9 @@ def _run_live(args, scenario, out, watchdog, sync_timeout, stream, stop):
         "exit_status": codes,
     }
     write_run(result, out)
-    from ..result import _atomic_write
+    from ..result import atomic_write
 
-    _atomic_write(out / "loop.json", lambda fh: fh.write(json.dumps(report, indent=2) + "\n"))
+    atomic_write(out / "loop.json", lambda fh: fh.write(json.dumps(report, indent=2) + "\n"))
     _summary(report, stream)
     if stop["signal"] == signal.SIGALRM:
         print("teledelay: error: the stations did not finish in the time allowed "

@@ -59,6 +59,7 @@ import signal
 
 import numpy as np
 
+from ..schedule import STATUS, is_stable
 from .channel import EmulatedChannel
 from .clock import master_sync, now, slave_sync, wait_until
 from .wire import BYE, DATA, Endpoint, decode, encode
@@ -70,7 +71,7 @@ STATION_FILES = ("trace.csv", "metrics.json", "scenario.toml", "loop.json")
 EXIT_FAULT = 1
 EXIT_INTERRUPTED = 130
 DEFAULT_WATCHDOG = 0.1  # s beyond the expected delay (the default of live.watchdog)
-COMPLETED, UNSTABLE, FAULT, INTERRUPTED = "completed", "unstable", "fault", "interrupted"
+COMPLETED, NON_FINITE, SPEED, FORCE, TORQUE, INTERRUPTED = STATUS  # one vocabulary
 
 # the trace groups each side records, in the order of the run's trace
 _GROUPS = {"master": ("t", "xm", "fh", "fm", "vm", "qm"),
@@ -98,7 +99,7 @@ def _find_local(state):
     return None
 
 
-class _Stop:
+class StopFlag:
     """A flag set by SIGINT / SIGTERM, checked once per sample."""
 
     def __init__(self):
@@ -172,7 +173,7 @@ class Station:
         held = (loop.backward if side == "master" else loop.forward).held
         self.channel = EmulatedChannel(held, other.rest_packet)
         self.arm = loop.setup.master if side == "master" else loop.setup.slave
-        self.world = loop.world
+        self.envelope = loop.envelope
         self.device = open_device(device, loop, side)
         self.nj = self.arm.n
         # gravity hold: the controller's own arm model, the half's current parameters
@@ -264,7 +265,7 @@ class Station:
 
     def run(self):
         """Align the clocks, run every sample in real time; returns the exit status."""
-        stop = self._stop if self._stop is not None else _Stop().install()
+        stop = self._stop if self._stop is not None else StopFlag().install()
         began = now()
         self._warm_up()
         self.warm_up_time = now() - began
@@ -323,12 +324,16 @@ class Station:
                               is not None else "clocks aligned, " if self.sync.synced else
                               "no peer answered the clock exchange, on its own clock, ")
                            + f"running {self.n} samples")
+        from ..controllers.base import make_meas
+        from ..plants import plant_sense
+        from ..plants.device import DevicePlant
+
         dev, dt, nj = self.device, self.dt, self.nj
         master = self.side == "master"
-        qdd = np.zeros(nj)
-        prev_qd = None
+        plant = DevicePlant(dev, dt)
+        meas = make_meas(nj, len(self.zero_force))
+        x_now, xd_now = np.zeros(len(self.zero_force)), np.zeros(len(self.zero_force))
         tau = np.zeros(nj)
-        force = np.zeros(len(self.zero_force))
         g = {name: self.layout.group(name) for name in self.groups}
         width = {name: len(cols) for name, cols in self.groups.items()}
         off, col = {}, 0
@@ -339,8 +344,8 @@ class Station:
         c_sig, c_rx, c_wd = col, col + nsig, col + nsig + 1
         # the envelope: the scenario's and the device's declared limits, the smaller
         lim = dev.limits
-        max_speed = min(self.world.max_speed, float(lim.max_speed))
-        max_force = min(self.world.max_force, float(lim.max_force))
+        max_speed = min(self.envelope.max_speed, float(lim.max_speed))
+        max_force = min(self.envelope.max_force, float(lim.max_force))
         max_torque = np.asarray(lim.max_torque, dtype=np.float64)
         tripped = False
         for k in range(self.n):
@@ -357,16 +362,11 @@ class Station:
                     break
                 self._on_datagram(*got)
             t = k * dt
-            # 1. sensors at t_k
-            state = dev.read(t)
-            q, qd, x_now, xd_now = state.q, state.qd, state.x, state.xd
+            # 1. sensors at t_k: the device as the schedule's plant (its accelerometer,
+            # or a backward difference of qd where it has none)
+            plant_sense(plant, t, meas, x_now, xd_now)
+            q, qd, qdd, force = meas.q.copy(), meas.qd.copy(), meas.qdd, meas.force
             self.last_q, self.last_qd = q, qd
-            force[:] = state.force
-            if state.qdd is not None:
-                qdd[:] = state.qdd
-            elif prev_qd is not None:  # no accelerometer: a backward difference
-                qdd[:] = (qd - prev_qd) / dt
-            prev_qd = qd
             if self.fault_at is not None and k == self.fault_at:
                 force[0] = math.nan
             # 2. what the emulated channel releases, and the watchdog
@@ -390,7 +390,7 @@ class Station:
                              c_rx, stamp, c_wd, 1.0, master)
                 self.k = k + 1
                 self.ends[k] = now()
-                self.status = FAULT
+                self.status = NON_FINITE
                 self.message = (f"non-finite measurement or command at sample {k} "
                                 f"(t = {t:.3f} s): {exc}; safe state (zero force, gravity "
                                 "held), stopped")
@@ -411,20 +411,21 @@ class Station:
             self.k = k + 1
             # the envelope and the device's limits, on the sample just recorded, before
             # the torque reaches the device
-            over = not (math.sqrt(float(xd_now @ xd_now)) <= max_speed)
-            for name in _FORCE_GROUPS[self.side]:
-                seg = row[off[name]:off[name] + width[name]]
-                if not np.all(np.abs(seg) <= max_force):
-                    over = True
-            if over or not np.all(np.abs(tau) <= max_torque):
+            ended = None
+            if not (math.sqrt(float(xd_now @ xd_now)) <= max_speed):
+                ended = SPEED
+            elif not all(np.all(np.abs(row[off[name]:off[name] + width[name]]) <= max_force)
+                         for name in _FORCE_GROUPS[self.side]):
+                ended = FORCE
+            elif not np.all(np.abs(tau) <= max_torque):
+                ended = TORQUE
+            if ended is not None:
                 dev.hold(self._gravity(q, qd))
                 self.ends[k] = now()
-                self.status = UNSTABLE
-                self.message = (f"the {self.side} left the envelope at t = {t:.3f} s ("
-                                + ("speed beyond simulation.max_speed or force beyond "
-                                   "simulation.max_force, or beyond the device's declared "
-                                   "limits" if over else
-                                   "a joint torque beyond the device's max_torque")
+                self.status = ended
+                self.message = (f"the {self.side} left the envelope at t = {t:.3f} s ({ended}"
+                                + ("" if ended == TORQUE else
+                                   ", or beyond the device's declared limits")
                                 + "); safe state (zero force, gravity held), stopped")
                 break
             # the torque over the period (a tripped watchdog: the safe state), then the
@@ -447,8 +448,7 @@ class Station:
                 if got is not None:
                     self._on_datagram(*got)
         ep.close()
-        return {COMPLETED: 0, UNSTABLE: 0, FAULT: EXIT_FAULT,
-                INTERRUPTED: EXIT_INTERRUPTED}[self.status]
+        return {NON_FINITE: EXIT_FAULT, INTERRUPTED: EXIT_INTERRUPTED}.get(self.status, 0)
 
     def _record(self, row, t, x, xd, force, f_out, g, off, q, c_sig, nsig, signals, c_rx,
                 stamp, c_wd, tripped, master):
@@ -517,37 +517,23 @@ class Station:
         return {c: self.rows[:self.k, i].copy() for i, c in enumerate(self.columns)}
 
     def metrics(self):
-        """What one side can compute alone."""
-        tr = self.trace()
-        n = self.k
-        dt = self.dt
-        out = {"side": self.side, "stable": self.status != UNSTABLE, "status": self.status,
-               "controller": self.scenario["controller"]["name"], "samples": int(n),
-               "simulated_time": float(n * dt), "watchdog_trips": int(self.trips),
-               "tripped_samples": int(self.tripped_samples),
-               f"saturated_samples_{self.side}": self.half.saturated_samples}
+        """``metrics.json``: :func:`teledelay.metrics.compute_metrics` on this side's
+        trace (the names and windows of ``run``; what needs the other side's columns is
+        left out), with the half's saturation count (and the master's predictor drops)."""
+        from ..metrics import compute_metrics
+
+        setup = self.loop.setup
+        out = compute_metrics(self.trace(), self.scenario, setup.channel_forward_steps,
+                              setup.channel_backward_steps, is_stable(self.status),
+                              self.status)
+        out[f"saturated_samples_{self.side}"] = self.half.saturated_samples
         if self.side == "master":
             out["predictor_dropped_maps"] = self.half.dropped_predictor_maps
-        if n == 0:
-            return out
-        window = max(1, int(round(self.scenario["metrics"]["steady_window"] / dt)))
-        for group in _FORCE_GROUPS[self.side]:
-            mag = np.sqrt(sum(tr[c] ** 2 for c in self.groups[group]))
-            out[f"peak_{group}"] = float(np.max(mag))
-        for group in (("xm",) if self.side == "master" else ("xs",)) + _FORCE_GROUPS[self.side]:
-            for c in self.groups[group]:
-                out[f"steady_{c}"] = float(np.mean(tr[c][-window:]))
-        if self.side == "slave":
-            env = self.scenario["environment"]
-            pen = tr["xs"] - env["wall_x"]
-            out["max_penetration"] = float(max(0.0, np.max(pen)))
-            touch = np.nonzero(tr["fex"] > 0.0)[0]
-            out["first_contact_time"] = float(tr["t"][touch[0]]) if touch.size else None
         return out
 
     def write(self, out):
         """``trace.csv``, ``metrics.json``, ``scenario.toml`` and ``loop.json`` into ``out``."""
-        from ..result import _atomic_write
+        from ..result import atomic_write
         from ..scenario import to_toml
 
         out = pathlib.Path(out)
@@ -558,10 +544,10 @@ class Station:
             fh.write(",".join(self.columns) + "\n")
             np.savetxt(fh, data, delimiter=",", fmt="%.17g")
 
-        _atomic_write(out / "trace.csv", trace_writer)
-        _atomic_write(out / "metrics.json",
+        atomic_write(out / "trace.csv", trace_writer)
+        atomic_write(out / "metrics.json",
                       lambda fh: fh.write(json.dumps(self.metrics(), indent=2) + "\n"))
-        _atomic_write(out / "scenario.toml", lambda fh: fh.write(to_toml(self.scenario)))
-        _atomic_write(out / "loop.json",
+        atomic_write(out / "scenario.toml", lambda fh: fh.write(to_toml(self.scenario)))
+        atomic_write(out / "loop.json",
                       lambda fh: fh.write(json.dumps(self.loop_figures(), indent=2) + "\n"))
         return out

@@ -164,7 +164,7 @@ def _two_link_plant_accel(arm, theta, q, qd, tau, sign, f, J, qdd):
 def _chain_hand(arm, x0, q, qd, x, xd, J):
     m = arm.model
     chain_kernels.chain_forward_kinematics(m, arm.work, q, x)
-    chain_kernels._tip_jacobian(m, arm.work, J)  # the placements of this q are in work
+    chain_kernels.tip_jacobian(m, arm.work, J)  # the placements of this q are in work
     n = q.shape[0]
     for r in range(x.shape[0]):
         x[r] -= x0[r]
@@ -208,17 +208,17 @@ def _chain_plant_accel(arm, theta, q, qd, tau, sign, f, J, qdd):
     m, work = arm.model, arm.work
     b = work.b
     n = q.shape[0]
-    chain_kernels._motion(m, work, qd, qd, False, True)
-    chain_kernels._world_inertia(m, work, theta)
-    chain_kernels._newton_euler(m, work, b)
-    chain_kernels._crba(m, work, work.M)
+    chain_kernels.motion_pass(m, work, qd, qd, False, True)
+    chain_kernels.world_inertia(m, work, theta)
+    chain_kernels.newton_euler(m, work, b)
+    chain_kernels.crba(m, work, work.M)
     for j in range(n):
         acc = tau[j] - b[j]
         for r in range(f.shape[0]):
             acc += sign * J[r, j] * f[r]
         b[j] = acc
-    chain_kernels._cholesky_forward(work.M, b, qdd)
-    chain_kernels._cholesky_backward(work.M, qdd)
+    chain_kernels.cholesky_forward(work.M, b, qdd)
+    chain_kernels.cholesky_backward(work.M, qdd)
 
 
 # --------------------------------------------------------------------------- dispatch

@@ -319,7 +319,7 @@ def _placements(model, work, q):
 
 
 @inline_kernel
-def _motion(model, work, qd, qdd, acceleration, gravity):
+def motion_pass(model, work, qd, qdd, acceleration, gravity):
     """The forward pass of velocities and accelerations, after ``_placements``: angular
     velocity ``work.w`` and acceleration ``work.wd`` of every body, velocity ``work.v``
     and classical acceleration ``work.a`` of every frame origin, base frame.
@@ -390,7 +390,7 @@ def _motion(model, work, qd, qdd, acceleration, gravity):
 
 
 @inline_kernel
-def _tip_jacobian(model, work, out):
+def tip_jacobian(model, work, out):
     """``out`` (l, n) = the task rows of the tip's linear Jacobian, after ``_placements``."""
     n = model.jtype.shape[0]
     l = model.task.shape[0]
@@ -414,7 +414,7 @@ def _tip_jacobian(model, work, out):
 @inline_kernel
 def _tip_motion(model, work, xd, acc):
     """Tip velocity into ``xd`` and classical acceleration into ``acc`` (task rows), after
-    ``_motion``."""
+    ``motion_pass``."""
     n = model.jtype.shape[0]
     l = model.task.shape[0]
     m = n - 1
@@ -450,14 +450,14 @@ def chain_forward_kinematics(model, work, q, out):
 def chain_jacobian(model, work, q, out):
     """End-effector Jacobian ``d x / d q`` (l, n) into ``out`` (``xd = J qd``)."""
     _placements(model, work, q)
-    _tip_jacobian(model, work, out)
+    tip_jacobian(model, work, out)
 
 
 @inline_kernel
 def chain_jacobian_dot_qd(model, work, q, qd, out):
     """The drift term ``Jdot(q, qd) qd`` (l,) of ``xdd = J qdd + Jdot qd`` into ``out``."""
     _placements(model, work, q)
-    _motion(model, work, qd, qd, False, False)
+    motion_pass(model, work, qd, qd, False, False)
     _tip_motion(model, work, work.s3, out)
 
 
@@ -466,10 +466,10 @@ def chain_kinematics(model, work, q, qd, x, xd, J, jdqd):
     """All of the end effector in one pass: position ``x`` (l,), velocity ``xd`` (l,),
     Jacobian ``J`` (l, n) and drift ``jdqd = Jdot qd`` (l,)."""
     _placements(model, work, q)
-    _motion(model, work, qd, qd, False, False)
+    motion_pass(model, work, qd, qd, False, False)
     for r in range(model.task.shape[0]):
         x[r] = work.tip[model.task[r]]
-    _tip_jacobian(model, work, J)
+    tip_jacobian(model, work, J)
     _tip_motion(model, work, xd, jdqd)
 
 
@@ -477,7 +477,7 @@ def chain_kinematics(model, work, q, qd, x, xd, J, jdqd):
 
 
 @inline_kernel
-def _world_inertia(model, work, theta):
+def world_inertia(model, work, theta):
     """Each body's parameters in base axes, about its own frame origin, into ``work.inert``:
     ``[m, h (3), I_xx, I_xy, I_yy, I_xz, I_yz, I_zz]`` with ``h = R (m c)`` and
     ``I = R I_local R^T``. Needs ``work.R`` (after ``_placements``)."""
@@ -516,9 +516,9 @@ def _world_inertia(model, work, theta):
 
 
 @inline_kernel
-def _newton_euler(model, work, out):
-    """Joint forces ``out`` (n,) of the motion in ``work`` (after ``_motion``)
-    with the inertias of ``_world_inertia``: Newton-Euler about each frame origin,
+def newton_euler(model, work, out):
+    """Joint forces ``out`` (n,) of the motion in ``work`` (after ``motion_pass``)
+    with the inertias of ``world_inertia``: Newton-Euler about each frame origin,
     summed from the tip to the base."""
     n = model.jtype.shape[0]
     I = work.inert
@@ -569,8 +569,8 @@ def _newton_euler(model, work, out):
 
 
 @inline_kernel
-def _crba(model, work, M):
-    """Mass matrix ``M`` (n, n) after ``_placements`` and ``_world_inertia``.
+def crba(model, work, M):
+    """Mass matrix ``M`` (n, n) after ``_placements`` and ``world_inertia``.
 
     Each body's spatial inertia is taken about the base origin (mass ``m``, first moment
     ``c = m p + h``, inertia ``I_0 = I + (m |p|^2 + 2 p.h) E - (m p p^T + p h^T + h p^T)``),
@@ -618,17 +618,17 @@ def chain_inverse_dynamics(model, work, theta, q, qd, qdd, out):
     """Joint forces ``tau = M(q) qdd + C(q, qd) qd + g(q)`` (n,) into ``out`` (RNEA),
     with gravity ``model.gravity``."""
     _placements(model, work, q)
-    _motion(model, work, qd, qdd, True, True)
-    _world_inertia(model, work, theta)
-    _newton_euler(model, work, out)
+    motion_pass(model, work, qd, qdd, True, True)
+    world_inertia(model, work, theta)
+    newton_euler(model, work, out)
 
 
 @inline_kernel
 def chain_mass_matrix(model, work, theta, q, out):
     """Joint-space inertia ``M(q)`` (n, n) into ``out`` (CRBA)."""
     _placements(model, work, q)
-    _world_inertia(model, work, theta)
-    _crba(model, work, out)
+    world_inertia(model, work, theta)
+    crba(model, work, out)
 
 
 @inline_kernel
@@ -643,18 +643,18 @@ def chain_forward_dynamics(model, work, theta, q, qd, tau, out):
     n = model.jtype.shape[0]
     M, b = work.M, work.b
     _placements(model, work, q)
-    _motion(model, work, qd, qd, False, True)
-    _world_inertia(model, work, theta)
-    _newton_euler(model, work, b)
-    _crba(model, work, M)
+    motion_pass(model, work, qd, qd, False, True)
+    world_inertia(model, work, theta)
+    newton_euler(model, work, b)
+    crba(model, work, M)
     for i in range(n):
         b[i] = tau[i] - b[i]
-    _cholesky_forward(M, b, out)
-    _cholesky_backward(M, out)
+    cholesky_forward(M, b, out)
+    cholesky_backward(M, out)
 
 
 @inline_kernel
-def _cholesky_forward(M, r, out):
+def cholesky_forward(M, r, out):
     """Cholesky factor ``M = L L^T`` of a symmetric positive definite ``M`` (n, n) in its
     lower triangle, ``1 / L_jj`` on the diagonal, and the forward solve ``L y = r`` into
     ``out``."""
@@ -676,8 +676,8 @@ def _cholesky_forward(M, r, out):
 
 
 @inline_kernel
-def _cholesky_backward(M, out):
-    """The backward solve ``L^T x = y`` in place in ``out``, after ``_cholesky_forward``."""
+def cholesky_backward(M, out):
+    """The backward solve ``L^T x = y`` in place in ``out``, after ``cholesky_forward``."""
     n = M.shape[0]
     for i in range(n - 1, -1, -1):
         s = out[i]
@@ -691,7 +691,7 @@ def _cholesky_backward(M, out):
 
 @inline_kernel
 def _regressor(model, work, out):
-    """Full regressor ``out`` (n, 10 n) of the motion in ``work`` (after ``_motion``
+    """Full regressor ``out`` (n, 10 n) of the motion in ``work`` (after ``motion_pass``
     with gravity): column ``10 j + k`` is the joint-force vector of body ``j`` with
     parameter ``k`` set to one and all others zero."""
     n = model.jtype.shape[0]
@@ -787,7 +787,7 @@ def chain_regressor(model, work, q, qd, qdd, out):
     :func:`chain_inverse_dynamics` (gravity included), as Pinocchio's
     ``computeJointTorqueRegressor``."""
     _placements(model, work, q)
-    _motion(model, work, qd, qdd, True, True)
+    motion_pass(model, work, qd, qdd, True, True)
     _regressor(model, work, out)
 
 
@@ -797,7 +797,7 @@ def chain_base_regressor(model, work, columns, q, qd, qdd, out):
     (from :func:`base_parameters_map`), so that ``out @ theta_base`` is the inverse
     dynamics."""
     _placements(model, work, q)
-    _motion(model, work, qd, qdd, True, True)
+    motion_pass(model, work, qd, qdd, True, True)
     Y = work.Y
     _regressor(model, work, Y)
     n = model.jtype.shape[0]

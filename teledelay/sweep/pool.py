@@ -1,11 +1,11 @@
 """The local worker pool: worker processes, each running one case at a time.
 
-:func:`_run_local` starts the workers (the spawn method) and hands them cases down a
+:func:`run_local` starts the workers (the spawn method) and hands them cases down a
 pipe each; a worker that dies costs only the case it had, which goes again up to
 :data:`MAX_WORKER_DEATHS` times on a new worker. Workers exit by themselves when the
 sweep's process is gone (:func:`_exit_with_parent`). The function a worker runs is
 passed in (``run``, :func:`teledelay.sweep.runner.run_sweep_case`), imported by module
-path in the new process. :func:`_test_kill_hook` is the test hook that makes a run kill
+path in the new process. :func:`kill_hook_for_tests` is the test hook that makes a run kill
 its process, as an out-of-memory kill would.
 """
 
@@ -22,7 +22,7 @@ MAX_WORKER_DEATHS = 3  # a run whose worker process dies this often is recorded 
 KILL_HOOK = "TELEDELAY_SWEEP_TEST_KILL"  # test only: a case id whose process kills itself
 
 
-def _test_kill_hook(case):
+def kill_hook_for_tests(case):
     """Test only: SIGKILL this process if ``TELEDELAY_SWEEP_TEST_KILL`` holds the id of
     ``case`` (called at the start of every run, in whatever process runs it)."""
     if os.environ.get(KILL_HOOK) == case["id"]:
@@ -79,7 +79,7 @@ def _describe_exit(code):
     return f"exit status {code}"
 
 
-def _run_local(run, failed, payload, todo, workers, progress):
+def run_local(run, failed, payload, todo, workers, progress):
     """Run ``todo`` on ``workers`` local processes, one case at a time each; yield the
     rows as they come.
 

@@ -11,9 +11,9 @@ import time
 from ..extras import install_hint
 from ..keys import ScenarioError
 from ..scenario import load_scenario, to_toml
-from .pool import _run_local, _test_kill_hook
+from .pool import run_local, kill_hook_for_tests
 from .spec import expand
-from .storage import JOURNAL, _append, _journal_rows, _lock_folder, _open_journal, _write_parquet
+from .storage import JOURNAL, append_row, journal_rows, lock_folder, open_journal, write_parquet
 
 __all__ = ["run_sweep_case", "run_sweep"]
 
@@ -22,13 +22,13 @@ def run_sweep_case(base, case):
     """Run one case of a sweep and return its row (a flat dict). Never raises.
 
     The same function runs in a local worker process and on a Dask worker. Test hook
-    (:func:`.pool._test_kill_hook`): when the environment variable
+    (:func:`.pool.kill_hook_for_tests`): when the environment variable
     ``TELEDELAY_SWEEP_TEST_KILL`` holds this case's id, the process running it kills
     itself (SIGKILL), as an out-of-memory kill would.
     """
     from ..batch import run_case
 
-    _test_kill_hook(case)
+    kill_hook_for_tests(case)
     start = time.perf_counter()
     try:
         result = run_case({"scenario": base, "controller": case["controller"],
@@ -135,16 +135,16 @@ def run_sweep(spec, out_dir, workers=None, scheduler=None, retry_failed=False, s
     client = _connect(scheduler) if scheduler else None
     try:
         state.mkdir(parents=True, exist_ok=True)
-        lock = _lock_folder(state, out)
+        lock = lock_folder(state, out)
     except BaseException:
         if client is not None:
             client.close()
         raise
     try:
         _check_same_spec(saved_spec, spec, out)  # again, now that the folder is ours
-        journal_rows, unreadable = _journal_rows(out)
-        previous = {row["id"]: row for row in journal_rows}
-        del journal_rows
+        prior_rows, unreadable = journal_rows(out)
+        previous = {row["id"]: row for row in prior_rows}
+        del prior_rows
         wanted = {c["id"] for c in cases}
         previous = {k: v for k, v in previous.items() if k in wanted}
         if retry_failed:
@@ -161,20 +161,20 @@ def run_sweep(spec, out_dir, workers=None, scheduler=None, retry_failed=False, s
                      f"{len(todo)} to run{skipped_lines}\n")
         rows = dict(previous)
         progress = Progress(len(todo), stream)
-        journal = _open_journal(state / JOURNAL)
+        journal = open_journal(state / JOURNAL)
         last_flush = time.perf_counter()
         try:
             for row in _execute(spec, todo, workers, client, progress):
-                _append(journal, row)
+                append_row(journal, row)
                 rows[row["id"]] = row
                 progress.update(row)
                 if time.perf_counter() - last_flush > flush_every:
-                    _write_parquet(_ordered(rows, cases), spec, out / "results.parquet")
+                    write_parquet(_ordered(rows, cases), spec, out / "results.parquet")
                     last_flush = time.perf_counter()
         finally:
             journal.close()
             if rows:
-                _write_parquet(_ordered(rows, cases), spec, out / "results.parquet")
+                write_parquet(_ordered(rows, cases), spec, out / "results.parquet")
         progress.close()
     finally:
         if lock is not None:
@@ -246,7 +246,7 @@ def _execute(spec, todo, workers, client, progress):
         for case in todo:
             yield run_sweep_case(spec.payload, case)
         return
-    yield from _run_local(run_sweep_case, _failed, spec.payload, todo, workers, progress)
+    yield from run_local(run_sweep_case, _failed, spec.payload, todo, workers, progress)
 
 
 def _lost(key, todo, exc):

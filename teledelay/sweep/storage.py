@@ -1,11 +1,11 @@
 """What a sweep keeps in its folder: the journal, ``results.parquet`` and the lock.
 
 ``DIR/.sweep/journal.jsonl`` gets every finished row at once, on disk before the next
-one is counted (:func:`_append`); reading it skips torn and foreign lines and counts
-them (:func:`_journal_rows`). ``DIR/results.parquet`` is rewritten from the rows through
-a temporary file beside it (:func:`_write_parquet`) and read back by
+one is counted (:func:`append_row`); reading it skips torn and foreign lines and counts
+them (:func:`journal_rows`). ``DIR/results.parquet`` is rewritten from the rows through
+a temporary file beside it (:func:`write_parquet`) and read back by
 :func:`read_results`. ``DIR/.sweep/lock`` keeps a second sweep out of the folder
-(:func:`_lock_folder`).
+(:func:`lock_folder`).
 """
 
 import json
@@ -15,7 +15,7 @@ import pathlib
 import numpy as np
 
 from ..keys import ScenarioError
-from ..result import _atomic_write
+from ..result import atomic_write
 
 __all__ = ["read_results"]
 
@@ -29,7 +29,7 @@ def _is_row(row):
             and isinstance(row.get("controller"), str) and row.get("status") in _STATUSES)
 
 
-def _journal_rows(folder):
+def journal_rows(folder):
     """``(rows, unreadable)``: the rows of the journal, and how many of its lines were
     torn (an interruption) or are not rows (damage); those are skipped."""
     path = pathlib.Path(folder) / ".sweep" / JOURNAL
@@ -53,7 +53,7 @@ def _journal_rows(folder):
     return rows, unreadable
 
 
-def _open_journal(path):
+def open_journal(path):
     """The journal, open for appending, on a fresh line (a torn last line stays alone)."""
     journal = open(path, "ab")
     if journal.tell() > 0:
@@ -65,7 +65,7 @@ def _open_journal(path):
     return journal
 
 
-def _append(journal, row):
+def append_row(journal, row):
     """Append ``row`` to the open journal, flushed to disk (fsync) before it returns."""
     journal.write((json.dumps(row, default=_json_default) + "\n").encode("utf-8"))
     journal.flush()
@@ -92,10 +92,10 @@ def _column(values):
         return pa.array([None if v is None else str(v) for v in values], type=pa.string())
 
 
-def _write_parquet(rows, spec, path):
+def write_parquet(rows, spec, path):
     """Write ``rows`` to ``path``: the fixed columns, then the others as they come, and
     the spec in the metadata. Through a temporary file beside ``path``
-    (:func:`teledelay.result._atomic_write`), on disk before it takes the name: a reader
+    (:func:`teledelay.result.atomic_write`), on disk before it takes the name: a reader
     sees the old table or the new one, never half of one."""
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -116,7 +116,7 @@ def _write_parquet(rows, spec, path):
         fh.flush()
         os.fsync(fh.fileno())  # on disk before it takes the name (a power cut)
 
-    _atomic_write(path, write, mode="wb")
+    atomic_write(path, write, mode="wb")
 
 
 def read_results(folder):
@@ -144,7 +144,7 @@ def read_results(folder):
     return table.to_pydict(), swept, text
 
 
-def _lock_folder(state, out):
+def lock_folder(state, out):
     """Hold ``DIR/.sweep/lock`` (flock) for this sweep, or refuse at once. The OS drops
     the lock when its process ends, however it ends."""
     try:

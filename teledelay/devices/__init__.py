@@ -1,0 +1,100 @@
+"""The one interface between a station (or a loop) and its arm: :class:`Device`.
+
+A device is one side's arm and what it touches: the master with the operator's hand
+on it, or the slave with its environment. Whatever stands behind it (the package's own
+plant, MuJoCo, a real haptic device through its SDK), the loop sees the same five
+calls per control sample, in this order (``docs/devices.md``)::
+
+    s = device.read(t)        # sensors at t_k: q, qd, the last qdd, the hand, the force
+    ...                       # the controller half steps on s; the limits are checked
+    device.command(tau)       # the torque to hold from t_k on (or device.hold(tau_g))
+    device.advance(dt)        # a simulated device integrates [t_k, t_k+1]; a real one
+                              # does nothing: its time is real
+
+Shipped devices: :class:`SimulatedArm` (the package's plant, one side) and
+:class:`~teledelay.engines.mujoco_slave.MujocoArm` (the slave arm and wall in MuJoCo,
+``[slave] engine = "mujoco"``). :func:`make_device` picks one from a scenario.
+
+Who computes the gravity torque of the safe state
+    The station does, with the controller's own model of the arm (the parameters its
+    local law uses now, the adaptive estimate included), and hands it to
+    :meth:`Device.hold`. The controller's model is the only model of the arm the loop
+    is entitled to: a simulated device knows the *true* parameters, which no controller
+    is given (a safe state computed from them would hold better in simulation than it
+    can on hardware), and a real device's adapter knows only its SDK. A device whose
+    SDK has its own gravity compensation (Force Dimension's ``dhdSetGravityCompensation``)
+    may use it in :meth:`~Device.hold` instead of the torque it is given; the shipped
+    devices apply the torque given, which keeps the live numbers those of ``run``.
+"""
+
+from .base import Device, DeviceLimits, DeviceState
+from .simulated import SimulatedArm
+
+__all__ = ["Device", "DeviceState", "DeviceLimits", "SimulatedArm", "make_device",
+           "device_factory"]
+
+
+def make_device(loop, side):
+    """The device of ``side`` a wired loop's scenario names: a
+    :class:`~teledelay.engines.mujoco_slave.MujocoArm` for the slave with
+    ``[slave] engine = "mujoco"``, else a :class:`SimulatedArm`."""
+    if side == "slave" and loop.engine == "mujoco":
+        from ..engines.mujoco_slave import MujocoArm
+
+        return MujocoArm.from_loop(loop)
+    return SimulatedArm(loop, side)
+
+
+def device_factory(spec):
+    """The factory ``MODULE:CALLABLE`` names (``teledelay station --device``).
+
+    The callable is called as ``factory(loop, side)`` with the wired
+    :class:`~teledelay.simulation.Loop` and ``"master"`` or ``"slave"``, and must return
+    a :class:`Device`. A :class:`Device` subclass whose constructor takes
+    ``(loop, side)`` is such a callable (:class:`SimulatedArm` is one:
+    ``teledelay.devices:SimulatedArm``). Raises ValueError, naming what is wrong, when
+    the module cannot be imported or has no such callable.
+    """
+    import importlib
+
+    module, sep, name = str(spec).partition(":")
+    if not sep or not module or not name:
+        raise ValueError(f"{spec!r} is not MODULE:CALLABLE (e.g. mylab.devices:Phantom)")
+    try:
+        found = importlib.import_module(module)
+    except Exception as exc:  # an adapter's own import error is the user's to see
+        raise ValueError(f"cannot import {module!r} ({type(exc).__name__}: {exc})") from None
+    factory = found
+    for part in name.split("."):
+        factory = getattr(factory, part, None)
+        if factory is None:
+            raise ValueError(f"module {module!r} has no {name!r}")
+    if not callable(factory):
+        raise ValueError(f"{spec!r} is not callable")
+    return factory
+
+
+def open_device(device, loop, side):
+    """A :class:`Device` for ``side``: ``device`` itself when it is one, the result of
+    ``device(loop, side)`` when it is a factory, else the scenario's own
+    (:func:`make_device`). Raises ValueError when a factory fails or gives something
+    else, or a device whose joints or task dimension are not the scenario's arm's."""
+    if device is None:
+        device = make_device(loop, side)
+    elif not isinstance(device, Device):
+        name = getattr(device, "__qualname__", device)
+        try:
+            made = device(loop, side)
+        except Exception as exc:  # a device not connected, a wrong argument: said in one line
+            raise ValueError(f"{name!r} could not open the {side} device "
+                             f"({type(exc).__name__}: {exc})") from None
+        if not isinstance(made, Device):
+            raise ValueError(f"{name!r} returned a {type(made).__name__}, not a "
+                             f"teledelay.devices.Device")
+        device = made
+    arm = loop.setup.master if side == "master" else loop.setup.slave
+    if (device.n_joints, device.task_dim) != (arm.n, loop.setup.l):
+        raise ValueError(f"the device has {device.n_joints} joints and task dimension "
+                         f"{device.task_dim}; the scenario's {side} arm {arm.n} and "
+                         f"{loop.setup.l}")
+    return device
