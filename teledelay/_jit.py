@@ -43,9 +43,11 @@ import time
 
 import numba
 from numba.core import caching
+from numba.core import types as numba_types
 
-__all__ = ["kernel", "inline_kernel", "allocating_kernel", "cache_dir", "dependency_stamp",
-           "announce_compilation", "jit_disabled", "STALE_AFTER_DAYS"]
+__all__ = ["kernel", "inline_kernel", "allocating_kernel", "loop_kernel", "cache_dir",
+           "dependency_stamp", "types_stamp", "announce_compilation", "jit_disabled",
+           "STALE_AFTER_DAYS"]
 
 _PACKAGE = pathlib.Path(__file__).resolve().parent
 _LAYOUT = "kernels"  # the cache layout of this module; other folders beside it are stale
@@ -82,7 +84,11 @@ def _resolve(current, node):
             prefix = ".".join(base + ([node.module] if node.module else []))
         else:
             prefix = node.module or ""
-        out = [prefix] + [f"{prefix}.{a.name}" for a in node.names]
+        # a submodule (``from . import gains``) is that module, not its package: the
+        # package's __init__ (which may import every sibling) only when a name of its
+        # own is imported (``from .controllers import half_step``)
+        out = [f"{prefix}.{a.name}" if f"{prefix}.{a.name}" in mods else prefix
+               for a in node.names]
     return [m for m in out if m in mods]
 
 
@@ -116,13 +122,54 @@ def _closure(module):
 
 
 @functools.lru_cache(maxsize=None)
-def dependency_stamp(path):
-    """Hash of the module at ``path`` and of every package module it depends on."""
+def dependency_stamp(path, without=()):
+    """Hash of the module at ``path`` and of every package module it depends on.
+
+    ``without``: packages (``"teledelay.controllers"``) whose modules are left out, for a
+    kernel keyed on them per signature instead (:func:`loop_kernel`).
+    """
     module = _module_name(pathlib.Path(path).resolve())
     digest = hashlib.sha256()
     for name in _closure(module):
+        if any(name == p or name.startswith(p + ".") for p in without):
+            continue
         digest.update(name.encode())
         digest.update(_source(name))
+    return digest.hexdigest()
+
+
+def _type_modules(ty, found):
+    """The modules of the named tuple classes inside a numba type, into ``found``."""
+    if isinstance(ty, numba_types.BaseNamedTuple):
+        found.add(ty.instance_class.__module__)
+    if isinstance(ty, numba_types.BaseTuple):
+        for t in ty.types:
+            _type_modules(t, found)
+    return found
+
+
+def types_stamp(types, keyed_by=()):
+    """Hash of the sources that the named tuple types of a signature come from.
+
+    A module of the packages ``keyed_by`` (a controller's, a plant's) stands for its
+    whole dependency closure (:func:`dependency_stamp`); another package module (the
+    schedule's wires, an arm model) for its closure without those packages, which the
+    types of the signature stand for; a module outside the package (a controller in a
+    user's script) for its own file.
+    """
+    types = getattr(types, "args", types)  # a numba Signature, or its argument types
+    digest = hashlib.sha256()
+    for module in sorted(set().union(set(), *(_type_modules(t, set()) for t in types))):
+        digest.update(module.encode())
+        if module in _modules():
+            home = _PACKAGE.parent.joinpath(*module.split("."))
+            home = home / "__init__.py" if home.is_dir() else home.with_suffix(".py")
+            inside = any(module == p or module.startswith(p + ".") for p in keyed_by)
+            digest.update(dependency_stamp(str(home), () if inside else keyed_by).encode())
+        else:
+            path = getattr(sys.modules.get(module), "__file__", None)
+            if path and os.path.isfile(path):
+                digest.update(pathlib.Path(path).read_bytes())
     return digest.hexdigest()
 
 
@@ -190,9 +237,10 @@ class _PackageCacheLocator(caching._SourceFileBackedLocatorMixin, caching._Cache
     def __init__(self, py_func, py_file):
         self._py_file = py_file
         self._lineno = py_func.__code__.co_firstlineno
+        self._without = getattr(py_func, "teledelay_keyed_by", ())
         rel = pathlib.Path(py_file).resolve().relative_to(_PACKAGE)
         module_folder = pathlib.Path(cache_dir, *rel.with_suffix("").parts)
-        stamp = dependency_stamp(py_file)[:16]
+        stamp = dependency_stamp(py_file, self._without)[:16]
         _remove_stale_versions_once(module_folder, stamp)
         self._cache_path = str(module_folder / stamp)
 
@@ -200,7 +248,7 @@ class _PackageCacheLocator(caching._SourceFileBackedLocatorMixin, caching._Cache
         return self._cache_path
 
     def get_source_stamp(self):
-        return dependency_stamp(self._py_file)
+        return dependency_stamp(self._py_file, self._without)
 
     @classmethod
     def from_function(cls, py_func, py_file):
@@ -301,6 +349,28 @@ def kernel(fn):
     return numba.njit(**options("kernel"))(fn)
 
 
+def loop_kernel(keyed_by):
+    """:func:`kernel` for a loop that compiles other blocks' kernels into itself, cached
+    per signature on the sources of its argument types.
+
+    The loop's cache folder and stamp leave out the packages ``keyed_by`` (the
+    controllers, the plants); each compiled signature is keyed instead on the modules
+    its argument types come from (:func:`types_stamp`). So an edit to one controller
+    makes stale the loops of that controller only, not those of every other.
+    """
+    def wrap(fn):
+        fn.teledelay_keyed_by = tuple(keyed_by)  # read by the cache locator
+        dispatcher = kernel(fn)
+        cache = getattr(dispatcher, "_cache", None)
+        index_key = getattr(cache, "_index_key", None)
+        if index_key is not None:  # numba's Cache; without caching there is nothing to key
+            cache._index_key = lambda sig, codegen: index_key(sig, codegen) + (
+                types_stamp(sig, fn.teledelay_keyed_by),)
+        return dispatcher
+
+    return wrap
+
+
 def inline_kernel(fn):
     """:func:`kernel`, inlined into its callers at numba's IR level.
 
@@ -324,10 +394,13 @@ def _marker(dispatcher, args):
     with the present sources."""
     if cache_dir is None:
         return None
-    types = ",".join(str(numba.typeof(a)) for a in args)
-    key = hashlib.sha1((dispatcher.py_func.__qualname__ + types
-                        + dependency_stamp(dispatcher.py_func.__code__.co_filename)
-                        + numba.__version__ + sys.version).encode()).hexdigest()
+    signature = [numba.typeof(a) for a in args]
+    keyed = getattr(dispatcher.py_func, "teledelay_keyed_by", ())
+    stamp = dependency_stamp(dispatcher.py_func.__code__.co_filename, keyed)
+    if keyed:
+        stamp += types_stamp(signature, keyed)
+    key = hashlib.sha1((dispatcher.py_func.__qualname__ + ",".join(map(str, signature))
+                        + stamp + numba.__version__ + sys.version).encode()).hexdigest()
     return pathlib.Path(cache_dir) / "compiled" / key
 
 

@@ -31,7 +31,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from ._jit import inline_kernel, kernel
+from ._jit import inline_kernel, kernel, loop_kernel
 from .channel import channel_receive, channel_send
 from .controllers import half_step
 from .controllers.base import make_meas
@@ -133,7 +133,7 @@ def record_sample(env, wires, t, row):
     return 0
 
 
-@kernel
+@loop_kernel(keyed_by=("teledelay.controllers", "teledelay.plants"))
 def run_samples(env, pm, ps, mp, ms, sp, ss, fwd, bwd, wires, k0, k1, trace, mlog, slog):
     """Run samples ``k0 .. k1-1`` of the loop (the module docstring); returns
     ``(next sample, status)``.

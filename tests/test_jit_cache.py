@@ -83,7 +83,7 @@ def test_compilation_is_announced_before_and_after_and_only_the_first_time(tmp_p
     import io
 
     monkeypatch.setattr(_jit, "cache_dir", str(tmp_path))
-    monkeypatch.setattr(_jit, "dependency_stamp", lambda path: "stamp")
+    monkeypatch.setattr(_jit, "dependency_stamp", lambda path, without=(): "stamp")
     out = io.StringIO()
     fake = _FakeDispatcher(True)
     result, took = _jit.announce_compilation(fake, (1,), "the loop", out)
@@ -109,7 +109,7 @@ def test_a_long_compilation_shows_its_elapsed_time(tmp_path, monkeypatch):
     import threading
 
     monkeypatch.setattr(_jit, "cache_dir", str(tmp_path))
-    monkeypatch.setattr(_jit, "dependency_stamp", lambda path: "stamp")
+    monkeypatch.setattr(_jit, "dependency_stamp", lambda path, without=(): "stamp")
     two_ticks = threading.Event()
 
     class Stream(io.StringIO):  # says when the ticker has written twice
@@ -148,7 +148,7 @@ def test_the_compile_time_is_the_compilation_and_not_the_call(tmp_path, monkeypa
     clock = _Clock()
     monkeypatch.setattr(_jit.time, "perf_counter", clock)
     monkeypatch.setattr(_jit, "cache_dir", str(tmp_path))
-    monkeypatch.setattr(_jit, "dependency_stamp", lambda path: "stamp")
+    monkeypatch.setattr(_jit, "dependency_stamp", lambda path, without=(): "stamp")
 
     class Timed(_FakeDispatcher):
         def compile(self, signature):
@@ -210,7 +210,7 @@ def test_each_version_of_a_module_has_its_own_cache_folder(monkeypatch, tmp_path
     target = next(v.py_func for v in vars(delay).values() if hasattr(v, "py_func"))
     first = _locator_for(target).get_cache_path()
     assert first.endswith(_jit.dependency_stamp(target.__code__.co_filename)[:16])
-    monkeypatch.setattr(_jit, "dependency_stamp", lambda path: "f" * 64)
+    monkeypatch.setattr(_jit, "dependency_stamp", lambda path, without=(): "f" * 64)
     second = _locator_for(target).get_cache_path()
     assert second != first and second.endswith("f" * 16)
 
@@ -435,3 +435,51 @@ def test_an_index_naming_a_type_this_process_cannot_import_is_taken_as_empty():
     with pytest.raises(ModuleNotFoundError):
         load(outside)
     assert caching.IndexDataCacheFile._load_index.teledelay_tolerant is True
+
+
+def test_an_edit_of_one_controller_makes_stale_its_own_loops_and_no_other(tmp_path,
+                                                                          monkeypatch):
+    """The loop (``schedule.run_samples``) compiles each controller's kernels into itself.
+    Its cache stamp leaves the controllers and plants out, and each signature is keyed
+    on the sources of its argument types: an edit to ``adaptive.py`` makes stale the
+    adaptive loops only, where it made stale the loop of every controller."""
+    from teledelay import schedule
+    from teledelay.simulation import Simulator
+
+    keyed = schedule.run_samples.py_func.teledelay_keyed_by
+    assert keyed == ("teledelay.controllers", "teledelay.plants")
+    signatures = {c: tuple(numba.typeof(a) for a in Simulator(
+        "paper-fig3", controller=c, overrides={"simulation.duration": 0.01})._arguments(1))
+        for c in ("adaptive", "pd-damping")}
+
+    def stamps():
+        return ({c: _jit.types_stamp(s, keyed) for c, s in signatures.items()},
+                _jit.dependency_stamp(schedule.__file__, keyed))
+
+    def edit(module, name):
+        mods = _jit._modules()
+        copy = tmp_path / name
+        copy.write_bytes(mods[module].read_bytes() + b"\n# an edit\n")
+        monkeypatch.setattr(_jit, "_modules", lambda: dict(mods, **{module: copy}))
+        _jit.dependency_stamp.cache_clear()
+        _jit._source.cache_clear()
+
+    before, loop_before = stamps()
+    try:
+        edit("teledelay.controllers.adaptive", "adaptive.py")
+        after, loop_after = stamps()
+        assert after["adaptive"] != before["adaptive"]
+        assert after["pd-damping"] == before["pd-damping"]
+        assert loop_after == loop_before
+        monkeypatch.undo()
+        edit("teledelay.plants.rigid", "rigid.py")  # both run on the rigid arms
+        after, loop_after = stamps()
+        assert after["adaptive"] != before["adaptive"] and after["pd-damping"] != \
+            before["pd-damping"] and loop_after == loop_before
+        monkeypatch.undo()
+        edit("teledelay.channel.delay", "delay.py")  # the schedule's own: every loop
+        after, loop_after = stamps()
+        assert loop_after != loop_before
+    finally:
+        _jit.dependency_stamp.cache_clear()
+        _jit._source.cache_clear()

@@ -23,11 +23,13 @@ import pathlib
 import teledelay
 
 PACKAGE = pathlib.Path(teledelay.__file__).resolve().parent
-NO_RUNTIME = {"kernel", "inline_kernel"}
+NO_RUNTIME = {"kernel", "inline_kernel", "loop_kernel"}
 SCALAR_CALLS = {"abs", "int", "float", "min", "max", "len", "bool", "round", "range"}
 
 
 def _decorator_name(node):
+    if isinstance(node, ast.Call):  # @loop_kernel(keyed_by=...)
+        return _decorator_name(node.func)
     if isinstance(node, ast.Name):
         return node.id
     if isinstance(node, ast.Attribute):
@@ -142,6 +144,7 @@ def test_no_kernel_compiled_without_the_runtime_returns_an_array():
     # every kernel module, the optional ones included
     assert {"schedule.py", "plants/rigid.py", "plants/mujoco.py", "channel/delay.py",
             "controllers/adaptive.py", "models/chain.py"} <= files
+    assert ("schedule.py", "run_samples") in KERNELS
     assert len(KERNELS) > 100
 
 
