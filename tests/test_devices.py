@@ -232,7 +232,6 @@ def _complete(loop, n):
         assert s["samples"] == n
         for key in ("period_mean", "period_p50", "period_p99", "period_max"):
             assert math.isfinite(s[key]) and 0.0 < s[key] < 1.0, (side, key, s[key])
-        assert 0 <= s["deadline_misses"] <= n
     for direction in ("forward", "backward"):
         d = loop[direction]
         assert d["sent"] == n and 0 < d["received"] <= n

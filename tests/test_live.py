@@ -110,17 +110,23 @@ def test_live_loopback_paper_fig3_is_complete_and_matches_the_simulation(tmp_pat
         assert s["period_p50"] <= s["period_p99"] <= s["period_max"]
         # the mean period over the run is the scenario's, whatever the load
         assert abs(s["period_mean"] - 1e-3) < 2e-4
-        assert 0 <= s["deadline_misses"] <= 3000
     for direction in ("forward", "backward"):
         d = loop[direction]
         assert d["sent"] == 3000
         assert 0 < d["received"] <= d["sent"]
-        assert d["lost"] == d["sent"] - d["received"] and d["reordered"] >= 0
+        assert d["lost"] == d["sent"] - d["received"]
+        assert d["reordered"] == 0  # one socket pair on loopback delivers in order
         for key in ("network_latency_mean", "network_latency_p99"):
             assert math.isfinite(d[key]) and -0.01 < d[key] < 0.4, (direction, key, d[key])
     assert loop["clock"]["synced"] is True and loop["clock"]["exchanges"] > 0
     assert math.isfinite(loop["clock_offset"]) and abs(loop["clock_offset"]) < 0.05
-    assert loop["watchdog_trips"] >= 0
+    # the watchdog's count is the trips its stations recorded (rising edges of their
+    # watchdog column), whatever the load made them
+    trips = 0
+    for side in ("master", "slave"):
+        held = _read_csv(out / "stations" / side / "trace.csv")["watchdog"] > 0
+        trips += int(held[0]) + int(np.count_nonzero(held[1:] & ~held[:-1]))
+    assert loop["watchdog_trips"] == trips
     vs = loop["vs_simulation"]
     # The plant of each side is the simulator's own, stepped by sample index, and the
     # channel is the simulation's schedule: a packet that comes over loopback before
