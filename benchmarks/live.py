@@ -9,6 +9,9 @@ Transport: one-way latency (half the round trip) of a 60-byte packet (the header
 four float64, the adaptive master's packet) between two processes on loopback, one
 packet per millisecond as in the loop, for plain UDP and ZeroMQ (PAIR over TCP).
 Jitter is the spread of the one-way figure (p99 - p50, and the standard deviation).
+ZeroMQ is skipped without pyzmq. The live run is framed by two runs of a trivial pair of
+1 kHz UDP loops (the stations' pacing with nothing in it): their deadline misses say
+what the machine's load costs any such loop at that time.
 """
 
 import argparse
@@ -126,7 +129,12 @@ def _zmq(packets):
 
 
 def transport(packets=PACKETS):
+    import importlib.util
+
     for name, fn in (("udp", _udp), ("zeromq", _zmq)):
+        if name == "zeromq" and importlib.util.find_spec("zmq") is None:
+            print("zeromq  skipped: pyzmq is not installed", flush=True)
+            continue
         rtt = fn(packets)
         one = rtt / 2 * 1e6
         print(f"{name:<7} one-way latency over loopback ({one.size}/{packets} replies): "
@@ -134,6 +142,49 @@ def transport(packets=PACKETS):
               f"p99 {np.percentile(one, 99):.1f} us, max {one.max():.1f} us; "
               f"jitter p99-p50 {np.percentile(one, 99) - np.percentile(one, 50):.1f} us, "
               f"std {one.std():.1f} us", flush=True)
+
+
+def _trivial_side(port, peer, n, dt, start, spin, out):
+    """A 1 kHz UDP loop with nothing in it: wait for the release, send, drain, count the
+    samples that ended after their deadline (the stations' pacing, without a controller)."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", port))
+    s.setblocking(False)
+    payload = bytes(SIZE)
+    misses = 0
+    for k in range(n):
+        release = start + k * dt
+        pause = release - time.monotonic() - spin
+        if pause > 0:
+            time.sleep(pause)
+        while time.monotonic() < release:
+            pass
+        s.sendto(payload, ("127.0.0.1", peer))
+        while True:
+            try:
+                s.recv(2048)
+            except BlockingIOError:
+                break
+        if time.monotonic() > release + dt:
+            misses += 1
+    out.put(misses)
+
+
+def trivial_pair(duration, dt=1e-3, spin=2e-4):
+    """Deadline misses of two trivial 1 kHz UDP loops on loopback, side by side."""
+    n = int(round((20.0 if duration is None else duration) / dt))
+    a, b = _free_port(), _free_port()
+    start = time.monotonic() + 0.5
+    out = mp.Queue()
+    procs = [mp.Process(target=_trivial_side, args=(a, b, n, dt, start, spin, out)),
+             mp.Process(target=_trivial_side, args=(b, a, n, dt, start, spin, out))]
+    for p in procs:
+        p.start()
+    misses = [out.get() for _ in procs]
+    for p in procs:
+        p.join()
+    print(f"trivial 1 kHz UDP pair: {n} samples each, deadline misses {misses[0]} and "
+          f"{misses[1]} ({100.0 * max(misses) / n:.2f} % at most)", flush=True)
 
 
 def live(duration, realtime=False):
@@ -180,7 +231,9 @@ def main():
     args = parser.parse_args()
     transport()
     if not args.transport:
+        trivial_pair(args.duration)
         live(args.duration)
+        trivial_pair(args.duration)
         if not args.no_realtime:
             live(args.duration, realtime=True)
 

@@ -34,7 +34,7 @@ def __getattr__(name):
 
     module = _PUBLIC.get(name)
     if module is None:  # a subpackage or module (teledelay.controllers), imported on use
-        if not name.startswith("_") and importlib.util.find_spec(f"{__name__}.{name}"):
+        if not name.startswith("__") and importlib.util.find_spec(f"{__name__}.{name}"):
             return importlib.import_module(f".{name}", __name__)
         raise AttributeError(f"module 'teledelay' has no attribute {name!r}")
     value = getattr(importlib.import_module(f".{module}", __name__), name)

@@ -46,7 +46,8 @@ from numba.core import caching
 from numba.core import types as numba_types
 
 __all__ = ["kernel", "inline_kernel", "allocating_kernel", "loop_kernel", "cache_dir",
-           "dependency_stamp", "types_stamp", "announce_compilation", "jit_disabled",
+           "dependency_stamp", "types_stamp", "foreign_types", "announce_compilation",
+           "jit_disabled",
            "STALE_AFTER_DAYS"]
 
 _PACKAGE = pathlib.Path(__file__).resolve().parent
@@ -154,8 +155,8 @@ def types_stamp(types, keyed_by=()):
     A module of the packages ``keyed_by`` (a controller's, a plant's) stands for its
     whole dependency closure (:func:`dependency_stamp`); another package module (the
     schedule's wires, an arm model) for its closure without those packages, which the
-    types of the signature stand for; a module outside the package (a controller in a
-    user's script) for its own file.
+    types of the signature stand for. (A signature with a type from outside the package
+    is never cached: :func:`foreign_types`.)
     """
     types = getattr(types, "args", types)  # a numba Signature, or its argument types
     digest = hashlib.sha256()
@@ -166,10 +167,6 @@ def types_stamp(types, keyed_by=()):
             home = home / "__init__.py" if home.is_dir() else home.with_suffix(".py")
             inside = any(module == p or module.startswith(p + ".") for p in keyed_by)
             digest.update(dependency_stamp(str(home), () if inside else keyed_by).encode())
-        else:
-            path = getattr(sys.modules.get(module), "__file__", None)
-            if path and os.path.isfile(path):
-                digest.update(pathlib.Path(path).read_bytes())
     return digest.hexdigest()
 
 
@@ -240,6 +237,9 @@ class _PackageCacheLocator(caching._SourceFileBackedLocatorMixin, caching._Cache
         self._without = getattr(py_func, "teledelay_keyed_by", ())
         rel = pathlib.Path(py_file).resolve().relative_to(_PACKAGE)
         module_folder = pathlib.Path(cache_dir, *rel.with_suffix("").parts)
+        if self._without:  # its stamp is not its module's: a folder of its own, or the
+            # two current versions would remove each other once unused for a while
+            module_folder = module_folder / py_func.__qualname__
         stamp = dependency_stamp(py_file, self._without)[:16]
         _remove_stale_versions_once(module_folder, stamp)
         self._cache_path = str(module_folder / stamp)
@@ -363,12 +363,28 @@ def loop_kernel(keyed_by):
         dispatcher = kernel(fn)
         cache = getattr(dispatcher, "_cache", None)
         index_key = getattr(cache, "_index_key", None)
-        if index_key is not None:  # numba's Cache; without caching there is nothing to key
-            cache._index_key = lambda sig, codegen: index_key(sig, codegen) + (
-                types_stamp(sig, fn.teledelay_keyed_by),)
+        if index_key is None:  # without numba's Cache there is nothing to key
+            return dispatcher
+        load, save = cache.load_overload, cache.save_overload
+        cache._index_key = lambda sig, codegen: index_key(sig, codegen) + (
+            types_stamp(sig, fn.teledelay_keyed_by),)
+        # a signature with a type from outside the package (a controller in a user's
+        # script) is compiled in each process and never cached: the sources its code
+        # comes from cannot all be known (the step kernel may live in another file than
+        # its state, a notebook has no file), and its pickled types would make the
+        # shared index unreadable to a process that cannot import them
+        cache.load_overload = lambda sig, ctx: None if foreign_types(sig) else load(sig, ctx)
+        cache.save_overload = lambda sig, data: None if foreign_types(sig) else save(sig, data)
         return dispatcher
 
     return wrap
+
+
+def foreign_types(types):
+    """Whether a signature holds a named tuple type defined outside the package."""
+    types = getattr(types, "args", types)
+    modules = set().union(set(), *(_type_modules(t, set()) for t in types))
+    return any(m != __package__ and not m.startswith(__package__ + ".") for m in modules)
 
 
 def inline_kernel(fn):
@@ -424,6 +440,9 @@ def announce_compilation(dispatcher, args, what, stream=None, tick=None):
         return dispatcher(*args), 0.0
     marker = _marker(dispatcher, args)
     fresh = marker is not None and not marker.exists()
+    if getattr(dispatcher.py_func, "teledelay_keyed_by", ()) and \
+            foreign_types([numba.typeof(a) for a in args]):
+        fresh, marker = True, None  # never cached: compiled in every process
     stream = stream or sys.stderr
     misses = sum(dispatcher.stats.cache_misses.values())
     signature = tuple(numba.typeof(a) for a in args)
@@ -442,11 +461,14 @@ def announce_compilation(dispatcher, args, what, stream=None, tick=None):
     took = time.perf_counter() - start
     compiled = sum(dispatcher.stats.cache_misses.values()) > misses
     stream.write(f"teledelay: {'compiled' if compiled else 'loaded'} {what} in "
-                 f"{took:.1f} s; later runs load it from the cache\n")
+                 f"{took:.1f} s; " + ("later runs load it from the cache\n" if marker else
+                                      "a controller from outside the package is compiled "
+                                      "in every process\n"))
     stream.flush()
     try:
-        marker.parent.mkdir(parents=True, exist_ok=True)
-        marker.write_text(what + "\n")
+        if marker is not None:
+            marker.parent.mkdir(parents=True, exist_ok=True)
+            marker.write_text(what + "\n")
     except OSError:
         pass
     return dispatcher(*args), took

@@ -181,6 +181,7 @@ def run_devices(loop, master, slave):
     Returns ``(samples run, status, trace, master_log, slave_log)``, the records cut to
     the samples run.
     """
+    loop.claim()
     n = loop.setup.n_steps
     trace = np.zeros((n, loop.trace_layout.width))
     mlog = np.zeros((n, max(len(loop.master.signals), 1)))

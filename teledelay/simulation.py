@@ -79,8 +79,9 @@ class Loop:
     ``master_model``, ``slave_model``: the built-in plants' models
     (:data:`~teledelay.plants.rigid.RigidArmModel`: the arm, its true parameters, its
     start tip and the hand or the wall on it); ``envelope``: the record's layout and
-    bounds (:data:`~teledelay.schedule.Envelope`). Nothing here changes during a run:
-    the state lives in the plants and halves a :class:`Simulator` is given.
+    bounds (:data:`~teledelay.schedule.Envelope`). The controller halves and the
+    channels hold the run's state and change as it runs: a Loop runs once (``used``
+    says whether it has), and a second :class:`Simulator` on it is refused.
     """
 
     scenario: dict
@@ -94,6 +95,14 @@ class Loop:
     envelope: Envelope
     trace_layout: TraceLayout = None
     warnings: list = field(default_factory=list)
+    used: bool = False
+
+    def claim(self):
+        """Mark the loop as running; refuse it when it has run already."""
+        if self.used:
+            raise RuntimeError("this Loop has run already (its halves and channels hold "
+                               "that run's state): wire a fresh one with build_loop")
+        self.used = True
 
     @property
     def engine(self):
@@ -222,6 +231,9 @@ class Simulator:
                 raise TypeError("a wired Loop takes no controller or overrides: wire it "
                                 "from the scenario with them")
             loop = scenario
+            self.note = slow_run_note(loop.scenario)
+            if self.note is not None:
+                warnings.warn(self.note, RuntimeWarning, stacklevel=2)
         else:
             from .scenario import load_scenario
 
@@ -230,7 +242,9 @@ class Simulator:
             if self.note is not None:  # said before the run starts, and kept in metrics
                 warnings.warn(self.note, RuntimeWarning, stacklevel=2)
             loop = build_loop(resolved)
+        loop.claim()
         self.loop = loop
+        self._result = None
         n = loop.setup.n_steps
         self.trace = np.zeros((n, loop.trace_layout.width))
         self.master_log = np.zeros((n, max(len(loop.master.signals), 1)))
@@ -252,6 +266,10 @@ class Simulator:
     def advance(self, samples=None):
         """Run ``samples`` more control samples (all that remain by default); returns self."""
         lp = self.loop
+        if samples is not None and (isinstance(samples, (bool, np.bool_)) or not isinstance(
+                samples, (int, np.integer)) or samples < 0):
+            raise ValueError(f"samples: expected a whole number >= 0 of samples to run, "
+                             f"got {samples!r}")
         end = lp.setup.n_steps if samples is None else min(self.k + int(samples), lp.setup.n_steps)
         if self.done or end <= self.k:
             return self
@@ -293,7 +311,9 @@ class Simulator:
         if not self.done:
             raise RuntimeError(f"the run is at sample {self.k} of {self.loop.setup.n_steps}: "
                                "advance it to its end first")
-        return _result(self.loop, self.raw(), self.note)
+        if self._result is None:  # made (and its warnings issued) once
+            self._result = _result(self.loop, self.raw(), self.note)
+        return self._result
 
 
 def _result(loop, raw, note):
@@ -390,7 +410,12 @@ def simulate(scenario, controller=None, overrides=None):
     --------
     Simulator : the same run, advanced a few samples at a time.
     """
-    return Simulator(scenario, controller=controller, overrides=overrides).advance().result()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = Simulator(scenario, controller=controller, overrides=overrides).advance().result()
+    for w in caught:  # said from the caller's line, as before the Simulator took the run
+        warnings.warn(w.message, w.category, stacklevel=2)
+    return result
 
 
 def controller_halves(scenario, controller=None, overrides=None):

@@ -7,6 +7,7 @@ lines). Registering it is the one line ``CONTROLLERS[SPEC.name] = SPEC`` (done h
 scenario keys, ``Simulator`` and ``controller_halves`` take it from there.
 """
 
+import pathlib
 from collections import namedtuple
 
 import numba
@@ -14,7 +15,6 @@ import numpy as np
 import pytest
 
 import teledelay
-from teledelay import simulation
 from teledelay._jit import kernel
 from teledelay.controllers import CONTROLLERS, ControllerHalf, ControllerSpec
 from teledelay.controllers.base import register_half
@@ -74,21 +74,9 @@ SPEC = ControllerSpec(name="example", description="a test's own position-force",
 # ----------------------------------------------------------------- the tests
 
 
-_UNCACHED = {}
-
-
 @pytest.fixture
 def registered(monkeypatch):
-    """The one registry line, and the schedule compiled for this process only: a cached
-    loop would keep this module's types in the package's compile cache, where a process
-    that cannot import this test module would meet them."""
-    monkeypatch.setitem(CONTROLLERS, SPEC.name, SPEC)
-    if "run_samples" not in _UNCACHED:
-        from teledelay import _jit, schedule
-
-        options = {k: v for k, v in _jit.options("kernel").items() if k != "cache"}
-        _UNCACHED["run_samples"] = numba.njit(**options)(schedule.run_samples.py_func)
-    monkeypatch.setattr(simulation, "run_samples", _UNCACHED["run_samples"])
+    monkeypatch.setitem(CONTROLLERS, SPEC.name, SPEC)  # the one registry line
 
 
 def test_a_new_controller_runs_from_its_module_and_one_registry_line(registered):
@@ -100,6 +88,15 @@ def test_a_new_controller_runs_from_its_module_and_one_registry_line(registered)
     assert res.metrics["max_penetration"] > 0.0
     assert res.metrics["steady_fex"] == pytest.approx(res.metrics["steady_fmx"], rel=0.02)
     np.testing.assert_array_equal(res.trace["x_master"], res.trace["xm"])  # its own signal
+    # a loop with this module's types is compiled here and never cached: the package's
+    # loop index must not name them (a process that cannot import this module would
+    # otherwise fail on it, and an edit of this file could run stale machine code)
+    from teledelay import _jit, schedule
+
+    sim = teledelay.Simulator("paper-fig3", controller="example")
+    assert _jit.foreign_types([numba.typeof(a) for a in sim._arguments(1)])
+    index = pathlib.Path(schedule.run_samples._cache._cache_file._index_path)
+    assert not index.exists() or b"test_example_controller" not in index.read_bytes()
     # its keys are the scenario's, refused by name like every other
     with pytest.raises(teledelay.ScenarioError, match=r"^controller\.stiffness: "):
         teledelay.simulate("paper-fig3", controller="example",

@@ -483,3 +483,34 @@ def test_an_edit_of_one_controller_makes_stale_its_own_loops_and_no_other(tmp_pa
     finally:
         _jit.dependency_stamp.cache_clear()
         _jit._source.cache_clear()
+
+
+def test_the_keyed_loop_has_a_cache_folder_of_its_own():
+    """The loop's stamp is not its module's: in the module's folder, the two current
+    versions removed each other once neither had been written for 14 days (every
+    compiled loop lost, and compiled again without a word)."""
+    import pathlib
+
+    from teledelay import schedule
+
+    loop = pathlib.Path(schedule.run_samples._cache._cache_path)
+    plain = pathlib.Path(schedule.record_sample._cache._cache_path)
+    assert loop.parent.name == "run_samples" and loop.parent.parent == plain.parent
+    assert loop.name != plain.name  # two stamps, two folders
+
+
+def test_a_signature_with_a_type_from_outside_the_package_is_never_cached():
+    import collections
+
+    from teledelay import schedule
+    from teledelay.simulation import Simulator
+
+    inside = [numba.typeof(a) for a in Simulator(
+        "paper-fig3", overrides={"simulation.duration": 0.01})._arguments(1)]
+    assert not _jit.foreign_types(inside)
+    Outside = collections.namedtuple("Outside", ["a"])
+    Outside.__module__ = "my_lab_controller"
+    outside = inside + [numba.typeof(Outside(1.0))]
+    assert _jit.foreign_types(outside)
+    cache = schedule.run_samples._cache
+    assert cache.load_overload(tuple(outside), None) is None  # not even looked up

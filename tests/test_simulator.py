@@ -80,3 +80,32 @@ def test_an_unstable_run_stops_the_simulator_where_simulate_stops():
     assert got.metrics["status"] == "end-effector speed beyond simulation.max_speed"
     np.testing.assert_array_equal(got.trace["xs"], whole.trace["xs"])
     assert sim.k == whole.trace["t"].size < 2000
+
+
+def test_a_loop_runs_once_and_bad_sample_counts_are_refused():
+    """The halves and channels of a Loop hold its run's state: a second Simulator on it
+    started from the first one's end (the adaptive estimate 38 N off in 30 samples)."""
+    loop = build_loop(load_scenario("paper-fig3", overrides={"simulation.duration": 0.05}))
+    sim = Simulator(loop)
+    with pytest.raises(RuntimeError, match="has run already"):
+        Simulator(loop)
+    for bad in (-5, 0.9, True, "3"):
+        with pytest.raises(ValueError, match=r"^samples: "):
+            sim.advance(bad)
+    assert sim.k == 0 and sim.advance(np.int64(7)).k == 7
+
+
+def test_the_warnings_of_simulate_point_at_the_callers_line_and_come_once():
+    import warnings
+
+    overrides = {"simulation.duration": 0.5, "simulation.max_speed": 0.05}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        teledelay.simulate("paper-fig3", controller="pd-damping", overrides=overrides)
+    unstable = [w for w in caught if "went unstable" in str(w.message)]
+    assert len(unstable) == 1 and unstable[0].filename == __file__
+    sim = Simulator("paper-fig3", controller="pd-damping", overrides=overrides).advance()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        first, again = sim.result(), sim.result()
+    assert first is again and sum("went unstable" in str(w.message) for w in caught) == 1
