@@ -110,15 +110,18 @@ def energy_flows(trace, dt):
     power ``f_m . xd_m`` in) and the slave port (``f_s``, ``xd_s``: power ``-f_s . xd_s``
     in). ``teleoperator``: everything between the hand (``f_h . xd_m`` in) and the
     environment (``-f_e . xd_s`` in). Powers are sampled at the start of each period.
-    A two-port is passive while its cumulative energy stays >= 0.
+    A two-port is passive while its cumulative energy stays >= 0. Only the flows whose
+    columns the trace has (a live station's trace has its own side's).
     """
-    p_master = _dot(trace, lambda c: f"fm{c}", lambda c: f"v{c}m")
-    p_slave = -_dot(trace, lambda c: f"fs{c}", lambda c: f"v{c}s")
-    p_hand = _dot(trace, lambda c: f"fh{c}", lambda c: f"v{c}m")
-    p_env = -_dot(trace, lambda c: f"fe{c}", lambda c: f"v{c}s")
-    return {"channel_master": np.cumsum(p_master) * dt, "channel_slave": np.cumsum(p_slave) * dt,
-            "teleoperator_hand": np.cumsum(p_hand) * dt,
-            "teleoperator_environment": np.cumsum(p_env) * dt}
+    ports = {"channel_master": ("fm", "m", 1.0), "channel_slave": ("fs", "s", -1.0),
+             "teleoperator_hand": ("fh", "m", 1.0),
+             "teleoperator_environment": ("fe", "s", -1.0)}
+    out = {}
+    for name, (force, side, sign) in ports.items():
+        if f"{force}x" in trace and f"vx{side}" in trace:
+            power = _dot(trace, lambda c: f"{force}{c}", lambda c: f"v{c}{side}")
+            out[name] = np.cumsum(power if sign > 0 else -power) * dt
+    return out
 
 
 def felt_impedance(trace, samples):
@@ -357,18 +360,13 @@ def compute_metrics(trace, scenario, forward_delay_steps, backward_delay_steps, 
             out[f"rms_impedance_error_{name}"] = _rms(norm[last])
 
     # energy: two-port observers over the whole run
-    if has("fm", "vm"):
-        out["channel_energy_master"] = float(
-            np.cumsum(_dot(trace, lambda c: f"fm{c}", lambda c: f"v{c}m"))[-1] * dt)
-    if has("fs", "vs"):
-        out["channel_energy_slave"] = float(
-            np.cumsum(-_dot(trace, lambda c: f"fs{c}", lambda c: f"v{c}s"))[-1] * dt)
-    if has("fm", "vm", "fs", "vs", "fh", "fe"):
-        flows = energy_flows(trace, dt)
+    flows = energy_flows(trace, dt)
+    for port in ("master", "slave"):
+        if f"channel_{port}" in flows:
+            out[f"channel_energy_{port}"] = float(flows[f"channel_{port}"][-1])
+    if len(flows) == 4:  # both sides: the two two-ports
         channel = flows["channel_master"] + flows["channel_slave"]
         tele = flows["teleoperator_hand"] + flows["teleoperator_environment"]
-        out["channel_energy_master"] = float(flows["channel_master"][-1])
-        out["channel_energy_slave"] = float(flows["channel_slave"][-1])
         out["channel_energy_total"] = float(channel[-1])
         out["channel_energy_min"] = float(min(np.min(channel), 0.0)) + 0.0  # no -0.0
         out["teleoperator_energy_total"] = float(tele[-1])

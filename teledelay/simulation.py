@@ -24,6 +24,8 @@ Any arm (:mod:`teledelay.models.arms`) with ``n`` joints and an ``l``-coordinate
 both arms share the task (``l``) and may differ in their joints.
 """
 
+import os
+import sys
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -104,6 +106,14 @@ class Loop:
                                "that run's state): wire a fresh one with build_loop")
         self.used = True
 
+    def side(self, name):
+        """``(plant model, arm setup)`` of the ``"master"`` or the ``"slave"``."""
+        if name == "master":
+            return self.master_model, self.setup.master
+        if name == "slave":
+            return self.slave_model, self.setup.slave
+        raise ValueError(f"side must be master or slave, not {name!r}")
+
     @property
     def engine(self):
         """What simulates the slave: ``"builtin"`` or ``"mujoco"`` (``slave.engine``)."""
@@ -167,10 +177,7 @@ def make_plant(loop, side, integrator=None):
     is what the plant's memory belongs to and must be kept alive with it (the MuJoCo
     model and data), or None.
     """
-    if side not in ("master", "slave"):
-        raise ValueError(f"side must be master or slave, not {side!r}")
-    model = loop.master_model if side == "master" else loop.slave_model
-    arm = loop.setup.master if side == "master" else loop.setup.slave
+    model, arm = loop.side(side)
     if side == "slave" and loop.engine == "mujoco":
         from .engines.mujoco_slave import INTEGRATOR, MujocoArm
         from .plants.mujoco import mujoco_two_link
@@ -225,25 +232,21 @@ class Simulator:
     """
 
     def __init__(self, scenario, controller=None, overrides=None):
-        self.note = None
         if isinstance(scenario, Loop):
             if controller is not None or overrides is not None:
                 raise TypeError("a wired Loop takes no controller or overrides: wire it "
                                 "from the scenario with them")
             loop = scenario
-            self.note = slow_run_note(loop.scenario)
-            if self.note is not None:
-                warnings.warn(self.note, RuntimeWarning, stacklevel=2)
         else:
             from .scenario import load_scenario
 
-            resolved = load_scenario(scenario, controller=controller, overrides=overrides)
-            self.note = slow_run_note(resolved)
-            if self.note is not None:  # said before the run starts, and kept in metrics
-                warnings.warn(self.note, RuntimeWarning, stacklevel=2)
-            loop = build_loop(resolved)
+            loop = build_loop(load_scenario(scenario, controller=controller,
+                                            overrides=overrides))
         loop.claim()
         self.loop = loop
+        self.note = slow_run_note(loop.scenario)
+        if self.note is not None:  # said before the run starts, and kept in metrics
+            _warn(self.note)
         self._result = None
         n = loop.setup.n_steps
         self.trace = np.zeros((n, loop.trace_layout.width))
@@ -346,9 +349,22 @@ def _result(loop, raw, note):
         notes.append(f"the run went unstable at t = {raw.n * loop.setup.dt:.3f} s "
                      f"({STATUS[raw.status]}); stopped early, {raw.n} samples kept")
     for text in notes:
-        warnings.warn(text, RuntimeWarning, stacklevel=3)
+        _warn(text)
     metrics["warnings"] = ([note] if note is not None else []) + notes
     return Result(resolved, trace, metrics)
+
+
+_PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__)) + os.sep
+
+
+def _warn(text):
+    """A RuntimeWarning said from the first line outside the package that led here (the
+    user's call of simulate, Simulator or result), whatever the calls in between."""
+    frame, level = sys._getframe(1), 2
+    while frame is not None and os.path.abspath(frame.f_code.co_filename).startswith(
+            _PACKAGE_DIR):
+        frame, level = frame.f_back, level + 1
+    warnings.warn(text, RuntimeWarning, stacklevel=level)
 
 
 SLOW_RUN = 60.0  # s: runs estimated to take longer are announced before they start
@@ -410,12 +426,7 @@ def simulate(scenario, controller=None, overrides=None):
     --------
     Simulator : the same run, advanced a few samples at a time.
     """
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        result = Simulator(scenario, controller=controller, overrides=overrides).advance().result()
-    for w in caught:  # said from the caller's line, as before the Simulator took the run
-        warnings.warn(w.message, w.category, stacklevel=2)
-    return result
+    return Simulator(scenario, controller=controller, overrides=overrides).advance().result()
 
 
 def controller_halves(scenario, controller=None, overrides=None):

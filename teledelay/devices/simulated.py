@@ -25,12 +25,8 @@ class SimulatedArm(Device):
     """
 
     def __init__(self, loop, side):
-        if side not in ("master", "slave"):
-            raise ValueError(f"side must be master or slave, not {side!r}")
+        model, arm = loop.side(side)
         self.side = side
-        master = side == "master"
-        model = loop.master_model if master else loop.slave_model
-        arm = loop.setup.master if master else loop.setup.slave
         self.plant = make_rigid_arm(model, arm.q0)
         self.dt = float(model.dt)
         self.n_joints = int(arm.n)
@@ -38,6 +34,7 @@ class SimulatedArm(Device):
         self._meas = make_meas(self.n_joints, self.task_dim)
         self._x, self._xd = np.zeros(self.task_dim), np.zeros(self.task_dim)
         self._k = 0
+        self._sensed = -1  # the sample the plant's tip and force were last sensed at
         env = loop.envelope
         self.limits = DeviceLimits(np.full(self.n_joints, np.inf), float(env.max_force),
                                    float(env.max_speed))
@@ -52,14 +49,19 @@ class SimulatedArm(Device):
             raise RuntimeError(f"read at t = {t!r} s, but the simulated arm is at "
                                f"{self.time!r} s (advance it in lockstep)")
         m = self._meas
-        rigid_sense(self.plant, self.time, m, self._x, self._xd)
+        self._sense()
         return DeviceState(m.q.copy(), m.qd.copy(), m.qdd.copy(), self._x.copy(),
                            self._xd.copy(), m.force.copy())
 
-    def command(self, tau):
-        # the accelerometer right after the torque update, at the present state (sensed
-        # again: the call may come after an advance without a read)
+    def _sense(self):
         rigid_sense(self.plant, self.time, self._meas, self._x, self._xd)
+        self._sensed = self._k
+
+    def command(self, tau):
+        # the accelerometer right after the torque update, at the present state: sensed
+        # first when no read came since the last advance
+        if self._sensed != self._k:
+            self._sense()
         rigid_command(self.plant, np.ascontiguousarray(tau, dtype=np.float64), self._meas)
 
     def advance(self, dt):
