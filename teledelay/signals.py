@@ -25,8 +25,8 @@ from collections.abc import Mapping
 
 import numpy as np
 
-__all__ = ["Layout", "MEASUREMENTS", "measurement_layout", "AXES", "task_axes",
-           "trace_layout", "TraceLayout", "named_offsets"]
+__all__ = ["Layout", "SignalLayout", "MEASUREMENTS", "measurement_layout", "AXES",
+           "task_axes", "trace_layout", "TraceLayout", "named_offsets", "chi_layout"]
 
 AXES = "xyz"
 
@@ -83,6 +83,14 @@ class Layout(Mapping):
         """A named tuple ``field -> offset`` for the compiled kernels."""
         return named_offsets(type_name, {k: self._offsets[k] for k in self._widths})
 
+    def single_field_offsets(self, type_name, alias):
+        """The offset of this layout's one field under the name ``alias``: for a kernel
+        that reads (or writes) a one-field packet whichever field it is, as both halves
+        of a symmetric scheme do (``chi_m`` one way, ``chi_s`` the other, both ``chi``)."""
+        if len(self) != 1:
+            raise ValueError(f"{self!r} has {len(self)} fields, not one")
+        return named_offsets(type_name, {alias: self.offset(next(iter(self)))})
+
     def decode(self, vector):
         """``{field: array}`` of a vector of this layout (copies)."""
         v = np.asarray(vector, dtype=np.float64)
@@ -102,6 +110,45 @@ class Layout(Mapping):
                 raise ValueError(f"{name!r} is not a field of {self!r}")
             out[self.slice(name)] = np.asarray(value, dtype=np.float64).reshape(self[name])
         return out
+
+
+class SignalLayout(Layout):
+    """The internal signals a controller half writes to ``log`` each sample.
+
+    A :class:`Layout` whose fields also name their columns in the trace: a field of
+    width ``w`` is ``w`` columns. A field may be empty (no columns): a half declares every
+    field it can write, so that its kernels see one offsets type whatever the run's
+    options, and writes only those the options fill::
+
+        >>> log = SignalLayout([("fe_hat", ("fe_hat_x", "fe_hat_y")), ("xc_hat", ())])
+        >>> log.columns, log.width, log.offsets().xc_hat
+        (('fe_hat_x', 'fe_hat_y'), 2, 2)
+
+    Parameters
+    ----------
+    fields : iterable of (str, tuple of str)
+        Field names and the names of their columns, in order.
+    """
+
+    def __init__(self, fields=()):
+        items = [(name, tuple(columns)) for name, columns in fields]
+        super().__init__([(name, len(columns)) for name, columns in items])
+        self.columns = tuple(c for _, columns in items for c in columns)
+        self.field_columns = dict(items)
+        if len(set(self.columns)) != len(self.columns):
+            raise ValueError(f"signal columns named twice in {self!r}")
+
+    @classmethod
+    def scalars(cls, names):
+        """One field of width 1 per name, each its own column."""
+        return cls([(name, (name,)) for name in names])
+
+
+def chi_layout(l):
+    """The end-effector state ``chi = [x, xd]`` of the paper (``2 l``): position from the
+    start pose, then velocity. Kernels index it with
+    :func:`teledelay.controllers.local.xd_index`, checked against this declaration."""
+    return Layout([("x", l), ("xd", l)])
 
 
 _OFFSET_TYPES = {}

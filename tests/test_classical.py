@@ -89,7 +89,7 @@ def test_smith_correction_vanishes_when_the_model_is_right():
         received = history.popleft()
         cmd = master.step(teledelay.Measurements(q, qd, np.zeros(2), np.zeros(2),
                                                  received, k - d))
-        model_force = cmd.signals[0:2].copy()
+        model_force = master.log.decode(cmd.signals)["fe_model"]
         history.append(model_force)
         np.testing.assert_allclose(cmd.force, model_force, atol=1e-12)
     assert model_force[0] > 0.1  # the model did reach its wall

@@ -17,18 +17,18 @@ import pytest
 import teledelay
 from teledelay._jit import kernel
 from teledelay.controllers import CONTROLLERS, ControllerHalf, ControllerSpec
-from teledelay.controllers.base import register_half
+from teledelay.controllers.base import put, register_half
 from teledelay.controllers.local import (end_effector_state, gravity_compensated_torque,
-                                         gravity_parameters, make_kinematics)
+                                         gravity_parameters, make_kinematics, xd_index)
 from teledelay.keys import Key
-from teledelay.signals import Layout
+from teledelay.signals import Layout, SignalLayout
 
 # ----------------------------------------------------------------- the controller's module
 
 KEYS = (Key("stiffness", "float", 20.0, "slave PD stiffness, N/m"),
         Key("damping", "float", 4.0, "master and slave damping, N s/m"))
 
-Params = namedtuple("Params", ["local", "theta_g", "K", "B", "master", "rx"])
+Params = namedtuple("Params", ["local", "theta_g", "K", "B", "master", "rx", "tx", "log"])
 State = namedtuple("State", ["local", "chi", "f"])
 
 
@@ -38,15 +38,16 @@ def example_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
     end_effector_state(p.local, s.local, meas.q, meas.qd, s.chi)
     for i in range(L):
         if p.master:  # f_m: the delayed contact force, and damping
-            force[i] = rx[p.rx + i] + p.B * s.chi[L + i]
+            force[i] = rx[p.rx.field + i] + p.B * s.chi[xd_index(L, i)]
             s.f[i] = -force[i]
-            tx[i] = s.chi[i]
+            tx[p.tx.field + i] = s.chi[i]
         else:  # f_s: a PD towards the master's delayed position
-            force[i] = p.K * (rx[p.rx + i] - s.chi[i]) - p.B * s.chi[L + i]
+            force[i] = p.K * (rx[p.rx.field + i] - s.chi[i]) - p.B * s.chi[xd_index(L, i)]
             s.f[i] = force[i]
-            tx[i] = meas.force[i]
+    if not p.master:
+        put(tx, p.tx.field, meas.force)
     gravity_compensated_torque(p.local, s.local, p.theta_g, meas.q, meas.qd, s.f, tau)
-    log[0] = s.chi[0]
+    log[p.log.x] = s.chi[0]
 
 
 register_half(State, example_step)
@@ -60,11 +61,16 @@ def build(setup):
         receives = Layout([("f_e", l)]) if side == "master" else Layout([("x_m", l)])
         lp, ls = make_kinematics(arm, setup.dt)
         g = setup.gains
+        signals = SignalLayout([("x", (f"x_{side}",))])
         params = Params(lp, gravity_parameters(arm, "exact"), float(g["stiffness"]),
-                        float(g["damping"]), side == "master", 0)
+                        float(g["damping"]), side == "master",
+                        # one field each way (x_m, f_e): the kernel's "field" on either side
+                        receives.single_field_offsets("ExampleOffsets", "field"),
+                        sends.single_field_offsets("ExampleOffsets", "field"),
+                        signals.offsets("ExampleLog"))
         halves.append(ControllerHalf(side, params, State(ls, np.zeros(2 * l), np.zeros(l)),
                                      sends=sends, receives=receives, n=arm.n, l=l,
-                                     signals=(f"x_{side}",)))
+                                     signals=signals))
     return tuple(halves)
 
 

@@ -73,3 +73,101 @@ def test_measurements_and_trace_rows_are_declared():
         "t,xm,ym,zm,xs,ys,zs,fhx,fhy,fhz,fmx,fmy,fmz,fsx,fsy,fsz,fex,fey,fez".split(","))
     assert spatial.columns[-10:] == tuple(f"qm{i}" for i in range(1, 8)) + ("qs1", "qs2", "qs3")
     assert len(spatial.columns) == spatial.width
+
+
+# ----------------------------------------------------------------- every field, by name
+
+def _meaning(name, side, half, meas, chi, cmd):
+    """What a packet field of this name must hold, from its name alone.
+
+    A field whose name is not here fails the test: give a new field its meaning.
+    """
+    l = half.l
+    log = half.log.decode(cmd.signals) if half.log.width else {}
+    if name in ("chi_m", "chi_s"):      # the sender's end-effector state [x - x0, J qd]
+        return chi
+    if name in ("x_m", "x_s"):          # its position (P+d, wave-variable's drift term)
+        return chi[:l]
+    if name in ("q_m", "q_s"):          # its joint angles (P+d in joint space)
+        return meas.q
+    if name == "f_e":                    # the slave's force sensor, as measured
+        return meas.force
+    if name in ("E_in_m", "E_in_s"):     # the port's input energy, also in its log
+        return log["energy"][:1]
+    if name in ("u_m", "v_s"):           # the wave it sends, also in its log
+        return log[name]
+    raise AssertionError(f"packet field {name!r} of {side} has no meaning in this test")
+
+
+@pytest.mark.parametrize("controller", sorted(CONTROLLERS))
+def test_every_packet_field_and_signal_is_written_where_its_layout_says(controller):
+    """Each half, stepped from Python in the middle of a motion: every declared element of
+    its packet and of its log is written each sample (buffers poisoned with NaN before),
+    each packet field decodes by name to what its name says, and the log's fields name
+    the trace's columns in order."""
+    from teledelay.models.arms import arm_hand
+
+    loop = teledelay.simulation.build_loop(
+        teledelay.load_scenario("paper-fig3", controller=controller))
+    rng = np.random.default_rng(3)
+    for half, other in ((loop.master, loop.slave), (loop.slave, loop.master)):
+        arm = loop.side(half.side)[1]
+        n, l = half.n, half.l
+        for _ in range(5):
+            q = np.asarray(arm.q0) + 0.05 * rng.standard_normal(n)
+            meas = teledelay.Measurements(q, 0.1 * rng.standard_normal(n), np.zeros(n),
+                                          rng.standard_normal(l), other.rest_packet,
+                                          half.k - 1)
+            cmd = half.step(meas)
+            cmd.packet[:] = np.nan  # the next sample must write every element again
+            cmd.signals[:] = np.nan
+            cmd = half.step(meas._replace(received_step=half.k - 1))
+            assert np.all(np.isfinite(cmd.packet)), (half.side, cmd.packet)
+            assert np.all(np.isfinite(cmd.signals)), (half.side, cmd.signals)
+            x, xd, J = np.zeros(l), np.zeros(l), np.zeros((l, n))
+            arm_hand(arm.model, arm.x0, meas.q, meas.qd, x, xd, J)
+            chi = np.concatenate([x, xd])
+            for name, value in half.decode(cmd.packet).items():
+                np.testing.assert_allclose(
+                    value, _meaning(name, half.side, half, meas, chi, cmd), rtol=1e-12,
+                    atol=1e-12, err_msg=f"{controller} {half.side} packet field {name}")
+        assert tuple(c for f in half.log for c in half.log.field_columns[f]) == half.signals
+        assert half.log.width == len(half.signals)
+
+
+def test_a_signal_layout_names_its_columns_and_may_hold_empty_fields():
+    from teledelay.signals import SignalLayout
+
+    log = SignalLayout([("fe_hat", ("fe_hat_x", "fe_hat_y")), ("xc_hat", ()),
+                        ("ke_hat", ("ke_hat",))])
+    assert log.columns == ("fe_hat_x", "fe_hat_y", "ke_hat") and log.width == 3
+    assert (log.offsets().fe_hat, log.offsets().xc_hat, log.offsets().ke_hat) == (0, 2, 2)
+    assert sorted(log.decode([1.0, 2.0, 3.0])) == ["fe_hat", "ke_hat", "xc_hat"]
+    with pytest.raises(ValueError, match="named twice"):
+        SignalLayout([("a", ("c",)), ("b", ("c",))])
+
+
+def test_the_chi_index_is_the_declared_chi_layout():
+    from teledelay.controllers.local import xd_index
+    from teledelay.signals import chi_layout
+
+    for l in (2, 3):
+        chi = chi_layout(l)
+        assert [xd_index(l, i) for i in range(l)] == list(
+            range(chi.offset("xd"), chi.offset("xd") + chi["xd"]))
+        assert chi.offset("x") == 0 and chi.width == 2 * l
+
+
+def test_the_predictor_counters_are_named():
+    from teledelay.controllers.predictor import (COUNTERS, dropped_maps, make_queue,
+                                                  make_window, queue_fill, queue_push)
+
+    assert list(COUNTERS) == ["start", "front", "back", "first", "dropped"]
+    q = make_queue(3, 2)
+    queue_fill(q, np.eye(2), np.zeros(2), 3, 0)
+    for _ in range(4):
+        queue_push(q, np.eye(2), np.zeros(2))
+    counters = COUNTERS.decode(q.ctr.astype(float))
+    assert counters["dropped"][0] == dropped_maps(q) == 4
+    assert counters["front"][0] + counters["back"][0] == 3
+    assert dropped_maps(make_window(4, 2)) == 0

@@ -26,21 +26,24 @@ import numpy as np
 
 from .._jit import kernel
 from ..keys import Key
-from ..signals import Layout, task_axes
+from ..signals import Layout, SignalLayout, task_axes
 from . import gains
-from .base import ControllerHalf, ControllerSpec, register_half
+from .base import ControllerHalf, ControllerSpec, put, register_half
 from .fictitious import (LOCAL_LAWS, make_design, master_force, master_impedance_acceleration,
                          slave_impedance_acceleration, slave_model_matrix, slave_pd_force)
-from .local import ACCELERATION_SOURCES, end_effector_state, local_adapt, local_torque, make_local, limit_force
-from .predictor import (make_queue, make_window, queue_fill, queue_pop_to, queue_push, window_apply,
-                        window_fill, window_newest, window_recompose, window_slide, window_slot)
+from .local import (ACCELERATION_SOURCES, end_effector_state, local_adapt, local_torque,
+                    make_local, limit_force, xd_index)
+from .predictor import (make_queue, make_window, queue_fill, queue_length, queue_pop_to,
+                        queue_push, window_apply, window_fill, window_newest, window_recompose,
+                        window_slide, window_slot)
 from .contact_estimator import (ESTIMATORS, FORCE_SCALE, contact_force, contact_point,
                                 contact_update, make_contact_estimate, used_damping,
                                 used_stiffness)
 from .rls import make_rls, rls_update
 
 __all__ = ["SPEC", "KEYS", "SHARED_KEYS", "FORWARD", "BACKWARD", "build_slave_half",
-           "design_for", "filter_coefficient", "parameter_signals"]
+           "design_for", "filter_coefficient", "parameter_signals", "predicted_signals",
+           "master_signals", "slave_signals"]
 
 # --------------------------------------------------------------------------- keys
 
@@ -136,9 +139,9 @@ def local_for(setup, arm, ext_sign, adapt):
 # --------------------------------------------------------------------------- master half
 
 AdaptiveMasterParams = namedtuple("AdaptiveMasterParams", ["local", "design", "filter_alpha",
-                                                           "rx", "logged", "use_stamps",
-                                                           "forward_steps", "contact",
-                                                           "forgetting"])
+                                                           "rx", "tx", "log", "logged",
+                                                           "use_stamps", "forward_steps",
+                                                           "contact", "forgetting"])
 AdaptiveMasterState = namedtuple(
     "AdaptiveMasterState",
     ["local", "env", "window", "chi_m", "chi_pred", "fe_hat", "fh_target", "xdd", "A", "b",
@@ -154,12 +157,28 @@ used) the window was last re-rolled with; rebuilds (1,) int: the re-rolls so far
 law's state over fade = [samples left, samples in all] (the window's length)."""
 
 
-def master_signals(l, p, estimator="paper"):
+def predicted_signals(l):
+    """What every predicting master logs: the predicted contact force ``fe_hat`` and the
+    predicted slave position ``xs_pred`` (the position of ``chi_pred``), per axis."""
     axes = task_axes(l)
-    return (tuple(f"fe_hat_{a}" for a in axes) + tuple(f"{a}s_pred" for a in axes)
-            + ("ke_hat", "be_hat")
-            + (("xc_hat", "predictor_rebuilds") if estimator == "contact" else ())
-            + parameter_signals("theta_m", p))
+    return [("fe_hat", tuple(f"fe_hat_{a}" for a in axes)),
+            ("xs_pred", tuple(f"{a}s_pred" for a in axes))]
+
+
+def master_signals(l, p, estimator="paper"):
+    """The adaptive master's :class:`~teledelay.signals.SignalLayout`: every field it can
+    write, those of the options it does not run empty (one offsets type for all runs)."""
+    contact = estimator == "contact"
+    return SignalLayout(predicted_signals(l) + [
+        ("ke_hat", ("ke_hat",)), ("be_hat", ("be_hat",)),
+        ("xc_hat", ("xc_hat",) if contact else ()),
+        ("predictor_rebuilds", ("predictor_rebuilds",) if contact else ()),
+        ("theta_m", parameter_signals("theta_m", p))])
+
+
+def slave_signals(p, adapt=True):
+    """The adaptive slave's signals: its robot-parameter estimates (if adapting)."""
+    return SignalLayout([("theta_s", parameter_signals("theta_s", p) if adapt else ())])
 
 
 @kernel
@@ -216,7 +235,7 @@ def _contact_choice(p, s, x, xd):
     L = s.offset.shape[0]
     inside = contact_force(s.wall, x, xd) > 0.0
     s.th_env[0] = used_stiffness(s.wall) if inside else 0.0
-    s.th_env[L] = used_damping(s.wall) if inside else 0.0
+    s.th_env[xd_index(L, 0)] = used_damping(s.wall) if inside else 0.0  # Theta_e[0, l]
     s.offset[0] = s.wall.theta[2] if inside else 0.0
     return inside
 
@@ -236,10 +255,10 @@ def _reroll_window(p, s, chi_s):
     for j in range(N):
         s.jump[j] = nxt[j] + r * s.jump[j]
         x[j] = chi_s[j]
-    held = w.ctr[1] + w.ctr[2]
+    held = queue_length(w)
     for off in range(held):
         pos = window_slot(w, off)
-        _contact_choice(p, s, x[0], x[L])
+        _contact_choice(p, s, x[0], x[xd_index(L, 0)])
         _environment_model_map(p, s.inputs[pos], s.th_env, s.offset, w.A[pos], w.b[pos])
         for i in range(N):
             acc = w.b[pos, i]
@@ -267,7 +286,8 @@ def master_command(p, s, q, qd, f_h, tau, force, log):
 
     Needs ``s.chi_m``, the predicted ``s.chi_pred`` and ``s.fe_hat``; writes the master
     force (46) (derived, D4-D5) into ``force``, the torque of the local controller into
-    ``tau`` and the predicted contact force and slave position into ``log[0:2l]``.
+    ``tau`` and the predicted contact force and slave position into the log's ``fe_hat`` and
+    ``xs_pred``.
     """
     a = p.filter_alpha
     L = f_h.shape[0]
@@ -277,9 +297,9 @@ def master_command(p, s, q, qd, f_h, tau, force, log):
     limit_force(p.local, s.local, force)                       # the device limit, if any
     master_impedance_acceleration(p.design, s.chi_m, f_h, force, s.xdd)            # (13)
     local_torque(p.local, s.local, q, qd, s.xdd, f_h, tau)      # (26), D1-D2
+    put(log, p.log.fe_hat, s.fe_hat)
     for i in range(L):
-        log[i] = s.fe_hat[i]
-        log[L + i] = s.chi_pred[i]
+        log[p.log.xs_pred + i] = s.chi_pred[i]    # the position of chi_pred
 
 
 @kernel
@@ -296,7 +316,8 @@ def adaptive_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
         if p.contact:  # the affine wall, on contact samples only
             f_normal = rx[p.rx.f_e]
             if f_normal > 0.0:
-                contact_update(s.wall, chi_s[0], chi_s[L], f_normal, p.forgetting)
+                contact_update(s.wall, chi_s[0], chi_s[xd_index(L, 0)], f_normal,
+                               p.forgetting)
                 if _estimate_moved(p, s):
                     s.stale[0] = 1
         else:
@@ -314,8 +335,9 @@ def adaptive_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
         # f_e_hat = k (x - x_c) + b xd on the predicted state when it is in contact,
         # else nothing; the newest map carries the same choice (Theta_e, offset)
         th = s.th_env
-        s.fe_hat[0] = contact_force(s.wall, s.chi_pred[0], s.chi_pred[L])
-        _contact_choice(p, s, s.chi_pred[0], s.chi_pred[L])
+        x, xd = s.chi_pred[0], s.chi_pred[xd_index(L, 0)]
+        s.fe_hat[0] = contact_force(s.wall, x, xd)
+        _contact_choice(p, s, x, xd)
         if s.fade[0] > 0:  # a re-roll's jump, faded out of the master law (section 4)
             r = s.fade[0] / s.fade[1]
             for j in range(N):
@@ -338,21 +360,17 @@ def adaptive_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
         newest = window_newest(s.window)
         for j in range(N):
             s.inputs[newest, j] = s.chi_m[j]
-    for j in range(N):
-        tx[j] = s.chi_m[j]
-    after = N + 2
+    put(tx, p.tx.chi_m, s.chi_m)
     if p.contact:
-        log[N] = s.wall.theta[0]      # k_e, b_e and the contact point along x
-        log[N + 1] = s.wall.theta[1]
-        log[N + 2] = contact_point(s.wall)
-        log[N + 3] = s.rebuilds[0]
-        after = N + 4
+        log[p.log.ke_hat] = s.wall.theta[0]      # k_e, b_e and the contact point along x
+        log[p.log.be_hat] = s.wall.theta[1]
+        log[p.log.xc_hat] = contact_point(s.wall)
+        log[p.log.predictor_rebuilds] = s.rebuilds[0]
     else:
-        log[N] = th[0]      # k_e along x: Theta_e[0, 0]
-        log[N + 1] = th[L]  # b_e along x: Theta_e[0, l]
+        log[p.log.ke_hat] = th[0]                  # k_e along x: Theta_e[0, 0]
+        log[p.log.be_hat] = th[xd_index(L, 0)]     # b_e along x: Theta_e[0, l]
     if p.logged:
-        for j in range(s.local.est.theta.shape[0]):
-            log[after + j] = s.local.est.theta[j]
+        put(log, p.log.theta_m, s.local.est.theta)
 
 
 register_half(AdaptiveMasterState, adaptive_master_step)
@@ -384,7 +402,9 @@ def build_master_half(setup):
     signals = master_signals(l, arm.p, estimator)
     params = AdaptiveMasterParams(lp, design, filter_coefficient(g["force_filter"], setup.dt),
                                   BACKWARD(l).offsets("BackwardOffsets"),
-                                  int(bool(parameter_signals("theta_m", arm.p))),
+                                  FORWARD(l).offsets("ForwardOffsets"),
+                                  signals.offsets("AdaptiveMasterLog"),
+                                  int(signals["theta_m"] > 0),
                                   int(use_stamps), int(setup.forward_delay_steps),
                                   int(estimator == "contact"),
                                   float(g.get("environment_forgetting", 1.0)))
@@ -406,7 +426,7 @@ def build_master_half(setup):
 # --------------------------------------------------------------------------- slave half
 
 ImpedanceSlaveParams = namedtuple("ImpedanceSlaveParams", ["local", "design", "rx", "tx",
-                                                           "logged"])
+                                                           "log", "logged"])
 ImpedanceSlaveState = namedtuple("ImpedanceSlaveState", ["local", "chi_s", "xdd"])
 
 
@@ -421,13 +441,10 @@ def impedance_slave_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
     limit_force(p.local, s.local, force)                         # the device limit, if any
     slave_impedance_acceleration(p.design, s.chi_s, force, f_e, s.xdd)  # (14)
     local_torque(p.local, s.local, q, qd, s.xdd, f_e, tau)       # (27), D1-D2
-    for j in range(N):
-        tx[p.tx.chi_s + j] = s.chi_s[j]
-    for j in range(L):
-        tx[p.tx.f_e + j] = f_e[j]
+    put(tx, p.tx.chi_s, s.chi_s)
+    put(tx, p.tx.f_e, f_e)
     if p.logged:
-        for j in range(s.local.est.theta.shape[0]):
-            log[j] = s.local.est.theta[j]
+        put(log, p.log.theta_s, s.local.est.theta)
 
 
 register_half(ImpedanceSlaveState, impedance_slave_step)
@@ -438,9 +455,11 @@ def build_slave_half(setup, adapt=True):
     l = setup.l
     arm = setup.slave
     lp, ls = local_for(setup, arm, -1.0, adapt=adapt)
-    signals = parameter_signals("theta_s", arm.p) if adapt else ()
+    signals = slave_signals(arm.p, adapt)
     params = ImpedanceSlaveParams(lp, design_for(setup), FORWARD(l).offsets("ForwardOffsets"),
-                                  BACKWARD(l).offsets("BackwardOffsets"), int(bool(signals)))
+                                  BACKWARD(l).offsets("BackwardOffsets"),
+                                  signals.offsets("ImpedanceSlaveLog"),
+                                  int(signals["theta_s"] > 0))
     state = ImpedanceSlaveState(ls, np.zeros(2 * l), np.zeros(l))
     return ControllerHalf("slave", params, state, sends=BACKWARD(l), receives=FORWARD(l),
                           n=arm.n, l=l, signals=signals)

@@ -12,10 +12,12 @@ half is a block with declared inputs, outputs and state:
   ``rx_step`` that packet was sent at;
 - outputs: the joint torque ``tau`` (n), the end-effector control force ``force`` (l)
   that the trace records (``f_m`` or ``f_s``), the packet ``tx`` it sends, laid out as
-  it declares in ``sends``, and ``log``, internal signals it declares by name;
+  it declares in ``sends``, and ``log``, its internal signals, laid out as it declares
+  in a :class:`~teledelay.signals.SignalLayout`;
 - state: a named tuple of arrays, updated in place; parameters: a named tuple, which
-  holds the offsets of the packet fields (computed from the declarations, never
-  written by hand).
+  holds the offsets of every field the kernel reads or writes (``params.rx``,
+  ``params.tx``, ``params.log``: computed from the declarations, never written by
+  hand); :func:`put` writes a field.
 
 The step of a half is a compiled kernel ``step(params, state, k, meas, rx, rx_step,
 tau, force, tx, log)``. Kernels register against their state type with
@@ -31,10 +33,11 @@ import numpy as np
 from numba.core import types
 from numba.extending import overload
 
-from ..signals import MEASUREMENTS, Layout, measurement_layout
+from .._jit import kernel
+from ..signals import MEASUREMENTS, Layout, SignalLayout, measurement_layout
 
 __all__ = ["ControllerHalf", "Measurements", "Command", "ControllerSpec", "LoopSetup",
-           "register_half", "half_step", "Meas", "make_meas", "check_packets"]
+           "register_half", "half_step", "Meas", "make_meas", "check_packets", "put"]
 
 Meas = namedtuple("Meas", MEASUREMENTS)
 Meas.__doc__ = """A half's measurements, one array per field of
@@ -45,6 +48,14 @@ def make_meas(n, l):
     """Zeroed :data:`Meas` buffers for an ``n``-joint arm and an ``l``-coordinate task."""
     layout = measurement_layout(n, l)
     return Meas(*(np.zeros(layout[name]) for name in MEASUREMENTS))
+
+
+@kernel
+def put(out, offset, values):
+    """``out[offset:offset + len(values)] = values``: a field of a packet or of the log,
+    ``offset`` from the half's declared layout (``p.tx.chi_m``, ``p.log.fe_hat``)."""
+    for j in range(values.shape[0]):
+        out[offset + j] = values[j]
 
 
 _KERNELS = {}
@@ -93,8 +104,11 @@ class ControllerHalf:
         Length of the packet this half sends (``sum(sends.values())``).
     rest_packet : ndarray
         What the other side holds before anything has arrived (this half at rest).
+    log : SignalLayout
+        The internal signals written to ``log`` each sample, by field (the kernels
+        write them at the offsets ``params.log`` of this layout).
     signals : tuple of str
-        Names of the internal signals written to ``log`` each sample.
+        Their column names in the trace, in ``log`` order.
     n, l : int
         Joints of its arm, coordinates of the task.
     """
@@ -112,7 +126,9 @@ class ControllerHalf:
         self.rx_width = self.receives.width
         self.n, self.l = int(n), int(l)
         self.measurements = measurement_layout(self.n, self.l)
-        self.signals = tuple(signals)
+        self.log = (signals if isinstance(signals, SignalLayout)
+                    else SignalLayout.scalars(signals))
+        self.signals = self.log.columns
         self.rest_packet = (np.zeros(self.tx_width) if rest_packet is None
                             else np.asarray(rest_packet, dtype=np.float64))
         if self.rest_packet.shape != (self.tx_width,):
@@ -124,7 +140,7 @@ class ControllerHalf:
         self._tau = np.zeros(self.n)
         self._force = np.zeros(self.l)
         self._tx = np.zeros(self.tx_width)
-        self._log = np.zeros(max(len(self.signals), 1))
+        self._log = np.zeros(max(self.log.width, 1))
 
     @property
     def saturated_samples(self):
@@ -140,10 +156,10 @@ class ControllerHalf:
         for longer than its capacity (``controller.use_stamps``; 0 for the fixed window
         and for controllers without a predictor): the prediction then starts later than
         the held packet's stamp."""
-        from .predictor import DROPPED
+        from .predictor import AffineWindow, dropped_maps
 
-        ctr = getattr(getattr(self.state, "window", None), "ctr", None)
-        return int(ctr[DROPPED]) if ctr is not None and ctr.shape[0] > DROPPED else 0
+        window = getattr(self.state, "window", None)
+        return dropped_maps(window) if isinstance(window, AffineWindow) else 0
 
     def decode(self, packet):
         """A packet this half sent or received, as ``{field: array}``.

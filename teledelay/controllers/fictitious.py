@@ -25,6 +25,7 @@ from collections import namedtuple
 import numpy as np
 
 from .._jit import kernel
+from .local import xd_index
 
 __all__ = ["Design", "impedance_discretization", "make_design", "slave_pd_force",
            "master_force", "master_impedance_acceleration", "slave_impedance_acceleration",
@@ -142,11 +143,11 @@ def master_impedance_acceleration(design, chi_m, f_h, f_m, out):
     l = out.shape[0]
     if design.zoh:
         for i in range(l):
-            out[i] = ((design.phi22 - 1.0) * chi_m[l + i]
+            out[i] = ((design.phi22 - 1.0) * chi_m[xd_index(l, i)]
                       + design.gamma2 * (f_h[i] - f_m[i])) / design.dt
         return
     for i in range(l):
-        out[i] = (f_h[i] - f_m[i] - design.b * chi_m[l + i]) / design.m
+        out[i] = (f_h[i] - f_m[i] - design.b * chi_m[xd_index(l, i)]) / design.m
 
 
 @kernel
@@ -156,8 +157,8 @@ def slave_impedance_acceleration(design, chi_s, f_s, f_e, out):
     l = out.shape[0]
     if design.zoh:
         for i in range(l):
-            out[i] = ((design.phi22 - 1.0) * chi_s[l + i]
+            out[i] = ((design.phi22 - 1.0) * chi_s[xd_index(l, i)]
                       + design.gamma2 * (f_s[i] - f_e[i]) / design.R) / design.dt
         return
     for i in range(l):
-        out[i] = ((f_s[i] - f_e[i]) / design.R - design.b * chi_s[l + i]) / design.m
+        out[i] = ((f_s[i] - f_e[i]) / design.R - design.b * chi_s[xd_index(l, i)]) / design.m

@@ -19,27 +19,27 @@ import numpy as np
 
 from .._jit import kernel
 from ..models.environment import wall_force
+from ..signals import SignalLayout
 from .adaptive import (BACKWARD, FORWARD, SHARED_KEYS, build_slave_half, design_for,
-                       filter_coefficient, local_for, master_command)
-from .base import ControllerHalf, ControllerSpec, register_half
-from .local import end_effector_state
+                       filter_coefficient, local_for, master_command, predicted_signals)
+from .base import ControllerHalf, ControllerSpec, put, register_half
+from .local import end_effector_state, xd_index
 
 __all__ = ["SPEC", "cost_per_sample"]
 
 KEYS = SHARED_KEYS
 
 KnownModelMasterParams = namedtuple("KnownModelMasterParams", ["local", "design", "environment",
-                                                               "filter_alpha", "rx"])
+                                                               "filter_alpha", "rx", "tx",
+                                                               "log"])
 KnownModelMasterState = namedtuple("KnownModelMasterState",
                                    ["local", "chi_m", "history", "chi_pred", "fe_hat",
                                     "fh_target", "xdd", "v"])
 
 
 def master_signals(l):
-    from ..signals import task_axes
-
-    axes = task_axes(l)
-    return tuple(f"fe_hat_{a}" for a in axes) + tuple(f"{a}s_pred" for a in axes)
+    """The predicted contact force and slave position, as the adaptive master logs them."""
+    return SignalLayout(predicted_signals(l))
 
 
 @kernel
@@ -64,20 +64,21 @@ def _predict_known(p, s, k, chi_s_received):
     L = dsn.Gamma_Rinv.shape[1]
     for a in range(L):
         pos = chi_s_received[a]
-        vel = chi_s_received[L + a]
-        p12 = dsn.Phi[a, L + a]
-        p22 = dsn.Phi[L + a, L + a]
+        v = xd_index(L, a)  # the chi coordinate of xd_a
+        vel = chi_s_received[v]
+        p12 = dsn.Phi[a, v]
+        p22 = dsn.Phi[v, v]
         g1 = dsn.Gamma_Rinv[a, a]
-        g2 = dsn.Gamma_Rinv[L + a, a]
+        g2 = dsn.Gamma_Rinv[v, a]
         ks = dsn.Theta_s[a, a]
-        bs = dsn.Theta_s[a, L + a]
+        bs = dsn.Theta_s[a, v]
         for i in range(k - d, k):
             row = i % d
             fe = wall_force(p.environment, pos, vel) if a == 0 else 0.0      # wall along x
-            f = ks * (hist[row, a] - pos) + bs * (hist[row, L + a] - vel) - fe  # (17), (16)
+            f = ks * (hist[row, a] - pos) + bs * (hist[row, v] - vel) - fe  # (17), (16)
             pos, vel = pos + p12 * vel + g1 * f, p22 * vel + g2 * f
         s.chi_pred[a] = pos
-        s.chi_pred[L + a] = vel
+        s.chi_pred[v] = vel
 
 
 @kernel
@@ -87,12 +88,12 @@ def known_model_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
     N = 2 * L
     end_effector_state(p.local, s.local, q, qd, s.chi_m)
     _predict_known(p, s, k, rx[p.rx.chi_s:p.rx.chi_s + N])        # (24)
-    s.fe_hat[0] = wall_force(p.environment, s.chi_pred[0], s.chi_pred[L])
+    s.fe_hat[0] = wall_force(p.environment, s.chi_pred[0], s.chi_pred[xd_index(L, 0)])
     master_command(p, s, q, qd, f_h, tau, force, log)            # (25), (13), (9)
     d = s.history.shape[0]
     for j in range(N):
         s.history[k % d, j] = s.chi_m[j]
-        tx[j] = s.chi_m[j]
+    put(tx, p.tx.chi_m, s.chi_m)
 
 
 register_half(KnownModelMasterState, known_model_master_step)
@@ -119,7 +120,9 @@ def build(setup):
     _check_axis_decoupled(design)
     params = KnownModelMasterParams(lp, design, setup.environment,
                                     filter_coefficient(g["force_filter"], setup.dt),
-                                    BACKWARD(l).offsets("BackwardOffsets"))
+                                    BACKWARD(l).offsets("BackwardOffsets"),
+                                    FORWARD(l).offsets("ForwardOffsets"),
+                                    master_signals(l).offsets("KnownModelMasterLog"))
     z = np.zeros
     state = KnownModelMasterState(ls, z(2 * l), z((d, 2 * l)), z(2 * l), z(l), z(l), z(l), z(l))
     master = ControllerHalf("master", params, state, sends=FORWARD(l), receives=BACKWARD(l),

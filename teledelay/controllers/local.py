@@ -53,7 +53,7 @@ from ..models.arms import (arm_dimensions, arm_kinematics, arm_mass_matrix, arm_
 from .gains import GRAVITY_MODELS, POSTURE_LAWS
 from .rls import make_rls, rls_update
 
-__all__ = ["LocalParams", "LocalState", "ACCELERATION_SOURCES", "make_local",
+__all__ = ["xd_index", "LocalParams", "LocalState", "ACCELERATION_SOURCES", "make_local",
            "end_effector_state", "local_adapt", "local_torque", "GRAVITY_MODELS",
            "gravity_parameters", "make_kinematics", "gravity_compensated_torque",
            "posture_torque", "limit_force", "POSTURE_LAWS"]
@@ -156,6 +156,13 @@ def limit_force(lp, ls, f):
         f[i] *= scale
     ls.saturated[0] += 1
     return scale
+
+
+@kernel
+def xd_index(l, i):
+    """The index of ``xd_i`` in an end-effector state ``chi = [x, xd]`` of an
+    ``l``-coordinate task (:func:`teledelay.signals.chi_layout`); ``x_i`` is at ``i``."""
+    return l + i
 
 
 @kernel

@@ -40,8 +40,9 @@ from ..keys import Key
 from ..linalg import solve_square
 from ..signals import Layout
 from . import gains
-from .base import ControllerHalf, ControllerSpec, register_half
-from .local import end_effector_state, gravity_compensated_torque, gravity_parameters, make_kinematics, limit_force
+from .base import ControllerHalf, ControllerSpec, put, register_half
+from .local import (end_effector_state, gravity_compensated_torque, gravity_parameters,
+                    make_kinematics, limit_force, xd_index)
 
 __all__ = ["SPEC", "gain_condition", "sampling_condition", "packet"]
 
@@ -61,7 +62,7 @@ KEYS = (
 )
 
 PDDampingParams = namedtuple("PDDampingParams", ["local", "theta_g", "stiffness", "damping",
-                                                 "joint", "sign", "rx"])
+                                                 "joint", "sign", "rx", "tx"])
 PDDampingState = namedtuple("PDDampingState", ["local", "chi", "e", "f", "work", "no_force"])
 
 # the coupling half is the same law on both sides; ``sign`` gives the trace convention:
@@ -84,7 +85,7 @@ def pd_damping_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
         n = q.shape[0]
         # tau = g - K (q - q_other,delayed) - B qd: the gravity torque with no hand force
         for i in range(n):
-            s.e[i] = p.stiffness * (q[i] - rx[p.rx + i]) + p.damping * qd[i]
+            s.e[i] = p.stiffness * (q[i] - rx[p.rx.position + i]) + p.damping * qd[i]
         # end-effector equivalent: J^T f = K (..) + B qd  ->  f = J^-T e (square J)
         for i in range(L):
             for j in range(L):
@@ -94,18 +95,18 @@ def pd_damping_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
         gravity_compensated_torque(p.local, s.local, p.theta_g, q, qd, s.no_force, tau)
         for i in range(n):
             tau[i] -= scale * s.e[i]
-        for i in range(n):
-            tx[i] = q[i]
+        put(tx, p.tx.position, q)
         for i in range(L):
             force[i] = -p.sign * s.f[i]
     else:
         # f = K (x - x_other,delayed) + B xd;  tau = g - J^T f
         for i in range(L):
-            s.f[i] = -(p.stiffness * (s.chi[i] - rx[p.rx + i]) + p.damping * s.chi[L + i])
+            s.f[i] = -(p.stiffness * (s.chi[i] - rx[p.rx.position + i])
+                       + p.damping * s.chi[xd_index(L, i)])
         limit_force(p.local, s.local, s.f)
         gravity_compensated_torque(p.local, s.local, p.theta_g, q, qd, s.f, tau)
         for i in range(L):
-            tx[i] = s.chi[i]
+            tx[p.tx.position + i] = s.chi[i]   # the position of chi
             # the force the controller applies on the end effector is -f
             force[i] = p.sign * s.f[i]
 
@@ -181,7 +182,10 @@ def _half(side, setup, arm, sign):
     receives = packet(g["space"], arm.n, l, other)
     params = PDDampingParams(lp, gravity_parameters(arm, g["gravity"]),
                              float(g[f"{side}_stiffness"]), float(g[f"{side}_damping"]),
-                             int(joint), float(sign), 0)
+                             int(joint), float(sign),
+                             # one field each (x_m, q_s ...), read and written as "position"
+                             receives.single_field_offsets("PDOffsets", "position"),
+                             sends.single_field_offsets("PDOffsets", "position"))
     n = arm.n
     state = PDDampingState(ls, np.zeros(2 * l), np.zeros(n), np.zeros(l), np.zeros((l, l)),
                            np.zeros(l))

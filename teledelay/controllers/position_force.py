@@ -22,10 +22,11 @@ from collections import namedtuple
 import numpy as np
 
 from .._jit import kernel
-from ..signals import Layout
+from ..signals import Layout, SignalLayout
 from . import gains
-from .base import ControllerHalf, ControllerSpec, register_half
-from .local import end_effector_state, gravity_compensated_torque, gravity_parameters, make_kinematics, limit_force
+from .base import ControllerHalf, ControllerSpec, put, register_half
+from .local import (end_effector_state, gravity_compensated_torque, gravity_parameters,
+                    make_kinematics, limit_force, xd_index)
 
 __all__ = ["SPEC", "KEYS", "SLAVE_KEYS", "FORWARD", "BACKWARD", "slave_pd_force",
            "master_display_force", "make_params"]
@@ -47,7 +48,7 @@ def BACKWARD(l):  # noqa: N802
 
 PositionForceParams = namedtuple("PositionForceParams",
                                  ["local", "theta_g", "stiffness", "damping", "force_scale",
-                                  "rx"])
+                                  "rx", "tx", "log"])
 PositionForceMasterState = namedtuple("PositionForceMasterState", ["local", "chi", "f"])
 PositionForceSlaveState = namedtuple("PositionForceSlaveState", ["local", "chi", "f"])
 
@@ -58,7 +59,7 @@ def slave_pd_force(p, chi_s, chi_m_received, out):
     L = out.shape[0]
     for i in range(L):
         out[i] = (p.stiffness * (chi_m_received[i] - chi_s[i])
-                  + p.damping * (chi_m_received[L + i] - chi_s[L + i]))
+                  + p.damping * (chi_m_received[xd_index(L, i)] - chi_s[xd_index(L, i)]))
 
 
 @kernel
@@ -66,7 +67,7 @@ def master_display_force(p, chi_m, f_e_received, out):
     """``f_m = f_e,delayed / R + B_m xd_m``: the force the master applies against the hand."""
     L = out.shape[0]
     for i in range(L):
-        out[i] = f_e_received[i] / p.force_scale + p.damping * chi_m[L + i]
+        out[i] = f_e_received[i] / p.force_scale + p.damping * chi_m[xd_index(L, i)]
 
 
 @kernel
@@ -78,8 +79,7 @@ def position_force_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
     for i in range(L):
         s.f[i] = -force[i]
     gravity_compensated_torque(p.local, s.local, p.theta_g, meas.q, meas.qd, s.f, tau)
-    for j in range(2 * L):
-        tx[j] = s.chi[j]
+    put(tx, p.tx.chi_m, s.chi)
 
 
 @kernel
@@ -89,35 +89,40 @@ def position_force_slave_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
     slave_pd_force(p, s.chi, rx[p.rx.chi_m:p.rx.chi_m + 2 * L], force)
     limit_force(p.local, s.local, force)
     gravity_compensated_torque(p.local, s.local, p.theta_g, meas.q, meas.qd, force, tau)
-    for j in range(L):
-        tx[j] = meas.force[j]
+    put(tx, p.tx.f_e, meas.force)
 
 
 register_half(PositionForceMasterState, position_force_master_step)
 register_half(PositionForceSlaveState, position_force_slave_step)
 
 
-def make_params(setup, side, receives):
-    """Parameters of one position-force half (used by ``tdpa`` and ``smith`` too)."""
+def make_params(setup, side, receives, sends, signals=None):
+    """Parameters of one position-force half (used by ``tdpa`` and ``smith`` too): the
+    offsets of the packets it receives and sends, and of its ``signals`` (a
+    :class:`~teledelay.signals.SignalLayout`, none by default)."""
     g = setup.gains
     arm = setup.master if side == "master" else setup.slave
     lp, ls = make_kinematics(arm, setup.dt, g["posture_stiffness"], g["posture_damping"],
                              posture_law=g["posture_law"], posture_energy=g["posture_energy"])
     rx = receives.offsets(f"{side.capitalize()}ReceivesOffsets")
+    tx = sends.offsets(f"{side.capitalize()}SendsOffsets")
+    log = (signals if signals is not None else SignalLayout()).offsets(
+        f"{side.capitalize()}Log")
     if side == "master":
         params = PositionForceParams(lp, gravity_parameters(arm, g["gravity"]), 0.0,
-                                     float(g["master_damping"]), float(g["force_scale"]), rx)
+                                     float(g["master_damping"]), float(g["force_scale"]), rx,
+                                     tx, log)
     else:
         params = PositionForceParams(lp, gravity_parameters(arm, g["gravity"]),
                                      float(g["slave_stiffness"]), float(g["slave_damping"]), 1.0,
-                                     rx)
+                                     rx, tx, log)
     return params, ls
 
 
 def build(setup):
     l = setup.l
-    mp, mls = make_params(setup, "master", BACKWARD(l))
-    sp, sls = make_params(setup, "slave", FORWARD(l))
+    mp, mls = make_params(setup, "master", BACKWARD(l), FORWARD(l))
+    sp, sls = make_params(setup, "slave", FORWARD(l), BACKWARD(l))
     master = ControllerHalf("master", mp,
                             PositionForceMasterState(mls, np.zeros(2 * l), np.zeros(l)),
                             sends=FORWARD(l), receives=BACKWARD(l), n=setup.master.n, l=l)

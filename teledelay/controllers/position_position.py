@@ -22,10 +22,11 @@ from collections import namedtuple
 import numpy as np
 
 from .._jit import kernel
-from ..signals import Layout, named_offsets
+from ..signals import Layout
 from . import gains
-from .base import ControllerHalf, ControllerSpec, register_half
-from .local import end_effector_state, gravity_compensated_torque, gravity_parameters, make_kinematics, limit_force
+from .base import ControllerHalf, ControllerSpec, put, register_half
+from .local import (end_effector_state, gravity_compensated_torque, gravity_parameters,
+                    make_kinematics, limit_force, xd_index)
 
 __all__ = ["SPEC", "FORWARD", "BACKWARD"]
 
@@ -44,11 +45,11 @@ def BACKWARD(l):  # noqa: N802
 
 
 CouplingParams = namedtuple("CouplingParams", ["local", "theta_g", "stiffness", "damping",
-                                               "local_damping", "sign", "rx"])
+                                               "local_damping", "sign", "rx", "tx"])
 CouplingParams.__doc__ = """local: kinematics; theta_g: gravity parameters; stiffness,
 damping: the coupling PD; local_damping: B_m on the master, 0 on the slave; sign: +1 on the
-master (the force acts against the hand), -1 on the slave; rx: offsets of the packet it
-receives."""
+master (the force acts against the hand), -1 on the slave; rx, tx: offsets of the packets
+it receives and sends (their one field as ``chi``, whichever side it is on)."""
 CouplingState = namedtuple("CouplingState", ["local", "chi", "f"])
 
 
@@ -61,15 +62,15 @@ def coupling_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
     for i in range(L):
         # f = K (x_this - x_other,delayed) + B (xd_this - xd_other,delayed): the pull
         # towards the other side, applied as -f
+        v = xd_index(L, i)
         pull = (p.stiffness * (s.chi[i] - rx[other + i])
-                + p.damping * (s.chi[L + i] - rx[other + L + i]))
-        force[i] = p.sign * pull + p.local_damping * s.chi[L + i]
+                + p.damping * (s.chi[v] - rx[other + v]))
+        force[i] = p.sign * pull + p.local_damping * s.chi[v]
     limit_force(p.local, s.local, force)
     for i in range(L):
         s.f[i] = -p.sign * force[i]  # tau = g + J^T (-f_m) on the master, + J^T f_s on the slave
     gravity_compensated_torque(p.local, s.local, p.theta_g, meas.q, meas.qd, s.f, tau)
-    for j in range(2 * L):
-        tx[j] = s.chi[j]
+    put(tx, p.tx.chi, s.chi)
 
 
 register_half(CouplingState, coupling_step)
@@ -84,11 +85,12 @@ def _half(setup, side):
     lp, ls = make_kinematics(arm, setup.dt, g["posture_stiffness"], g["posture_damping"],
                              posture_law=g["posture_law"], posture_energy=g["posture_energy"])
     # both packets hold one field; the kernel reads it as "chi" whichever side it is on
-    rx = named_offsets("CouplingOffsets", {"chi": receives.offset(next(iter(receives)))})
+    rx = receives.single_field_offsets("CouplingOffsets", "chi")
+    tx = sends.single_field_offsets("CouplingOffsets", "chi")
     params = CouplingParams(lp, gravity_parameters(arm, g["gravity"]),
                             float(g["slave_stiffness"]), float(g["slave_damping"]),
                             float(g["master_damping"]) if side == "master" else 0.0,
-                            1.0 if side == "master" else -1.0, rx)
+                            1.0 if side == "master" else -1.0, rx, tx)
     state = CouplingState(ls, np.zeros(2 * l), np.zeros(l))
     return ControllerHalf(side, params, state, sends=sends, receives=receives, n=arm.n, l=l)
 

@@ -35,7 +35,7 @@ packet's stamp has moved on (:func:`queue_push`, :func:`queue_pop_to`): every ma
 pushed once and popped once, so the cost stays constant per sample on average. The
 stamps give the age of what was received (the backward delay); the forward delay stays
 the assumed one. A queue that fills (no newer packet for longer than its capacity, the
-expected delays plus 1000 samples) drops its oldest map and counts it (``ctr[4]``,
+expected delays plus 1000 samples) drops its oldest map and counts it (the counter ``dropped``,
 ``metrics.json``'s ``predictor_dropped_maps``): the
 prediction then starts later than the packet's stamp; a live station's watchdog has
 tripped long before (``live.watchdog``, 0.1 s).
@@ -46,27 +46,33 @@ from collections import namedtuple
 import numpy as np
 
 from .._jit import allocating_kernel, inline_kernel, kernel
+from ..signals import Layout
 
 __all__ = ["AffineWindow", "make_window", "window_fill", "window_slide", "window_apply",
            "rollout", "make_queue", "queue_fill", "queue_push", "queue_pop_to", "queue_length",
-           "queue_front", "window_newest", "window_slot", "window_recompose"]
+           "queue_front", "window_newest", "window_slot", "window_recompose", "COUNTERS",
+           "dropped_maps"]
 
 AffineWindow = namedtuple("AffineWindow", ["A", "b", "FA", "Fb", "BA", "Bb", "ctr", "tmpA",
                                            "tmpb"])
 AffineWindow.__doc__ = """A window of ``d`` affine maps ``x -> A x + b`` on R^n.
 
-A, b : (d, n, n), (d, n), the maps in a ring, the oldest at ``ctr[0]``
+A, b : (d, n, n), (d, n), the maps in a ring, the oldest at the counter ``start``
 FA, Fb : suffix compositions of the older part (the front stack)
 BA, Bb : composition of the newer part (the back stack), newest outermost
-ctr : [start, n_front, n_back]
+ctr : the counters, laid out as :data:`COUNTERS` (a window has the first three)
 tmpA, tmpb : workspace
 """
 
+COUNTERS = Layout([("start", 1), ("front", 1), ("back", 1), ("first", 1), ("dropped", 1)])
+"""The counters ``ctr`` of a window: the ring slot of the oldest map (``start``), the maps
+of the front and of the back stack (``front``, ``back``); a queue also keeps the sample
+index of its oldest map (``first``) and the maps it dropped because it was full
+(``dropped``)."""
 
-# the counters: ctr = [oldest slot, n_front, n_back] of a window, and for a queue also
-# [sample index of the oldest map, maps dropped because the queue was full]
-_START, _FRONT, _BACK, _FIRST, _DROPPED = 0, 1, 2, 3, 4
-DROPPED = _DROPPED  # the queue's counter of dropped maps (ControllerHalf.dropped_predictor_maps)
+# their offsets, constants of the kernels
+_START, _FRONT, _BACK, _FIRST, _DROPPED = (COUNTERS.offset(name) for name in COUNTERS)
+_WINDOW_COUNTERS = COUNTERS.offset("first")  # a fixed window has start, front, back
 
 
 def make_window(d, n=4):
@@ -75,7 +81,8 @@ def make_window(d, n=4):
         raise ValueError("a prediction window needs at least one map")
     return AffineWindow(np.zeros((d, n, n)), np.zeros((d, n)), np.zeros((d, n, n)),
                         np.zeros((d, n)), np.eye(n), np.zeros(n),
-                        np.zeros(3, dtype=np.int64), np.zeros((n, n)), np.zeros(n))
+                        np.zeros(_WINDOW_COUNTERS, dtype=np.int64), np.zeros((n, n)),
+                        np.zeros(n))
 
 
 @kernel
@@ -156,14 +163,14 @@ def _rebuild_front(w):
 def window_slide(w, A, b):
     """Drop the oldest map and append ``(A, b)`` as the newest."""
     d = w.A.shape[0]
-    if w.ctr[1] == 0:
+    if w.ctr[_FRONT] == 0:
         _rebuild_front(w)
-    pos = w.ctr[0]  # the oldest slot becomes the newest
-    w.ctr[0] = (pos + 1) % d
-    w.ctr[1] -= 1
+    pos = w.ctr[_START]  # the oldest slot becomes the newest
+    w.ctr[_START] = (pos + 1) % d
+    w.ctr[_FRONT] -= 1
     _store_map(w.A, w.b, pos, A, b)
     _compose_into(A, b, w.BA, w.Bb, w.BA, w.Bb, w.tmpA, w.tmpb)
-    w.ctr[2] += 1
+    w.ctr[_BACK] += 1
 
 
 @kernel
@@ -171,8 +178,8 @@ def window_apply(w, x, out):
     """``out = (composition of the window, oldest first)(x)``, eq. (45)."""
     n = x.size
     y = w.tmpb
-    if w.ctr[1] > 0:
-        s = w.ctr[0]
+    if w.ctr[_FRONT] > 0:
+        s = w.ctr[_START]
         for i in range(n):
             acc = w.Fb[s, i]
             for j in range(n):
@@ -222,7 +229,7 @@ def make_queue(capacity, n=4):
         raise ValueError("a prediction queue needs room for at least one map")
     return AffineWindow(np.zeros((capacity, n, n)), np.zeros((capacity, n)),
                         np.zeros((capacity, n, n)), np.zeros((capacity, n)), np.eye(n),
-                        np.zeros(n), np.zeros(5, dtype=np.int64), np.zeros((n, n)),
+                        np.zeros(n), np.zeros(COUNTERS.width, dtype=np.int64), np.zeros((n, n)),
                         np.zeros(n))
 
 
@@ -236,7 +243,13 @@ def queue_fill(w, A, b, count, first):
 
 @kernel
 def queue_length(w):
+    """How many maps are held (window or queue)."""
     return w.ctr[_FRONT] + w.ctr[_BACK]
+
+
+def dropped_maps(w):
+    """The maps a queue dropped because it was full (0 for a fixed window)."""
+    return int(w.ctr[_DROPPED]) if w.ctr.shape[0] > _DROPPED else 0
 
 
 @kernel

@@ -29,10 +29,10 @@ import numpy as np
 from .._jit import kernel
 from ..keys import Key
 from ..models.environment import MODELS, make_environment, wall_force
-from ..signals import task_axes
+from ..signals import SignalLayout, task_axes
 from . import gains
-from .base import ControllerHalf, ControllerSpec, register_half
-from .local import end_effector_state, gravity_compensated_torque, limit_force
+from .base import ControllerHalf, ControllerSpec, put, register_half
+from .local import end_effector_state, gravity_compensated_torque, limit_force, xd_index
 from .position_force import (BACKWARD, FORWARD, SLAVE_KEYS, PositionForceSlaveState, make_params,
                              master_display_force)
 
@@ -64,8 +64,10 @@ SmithMasterState = namedtuple("SmithMasterState", ["local", "chi", "f", "model",
 
 
 def master_signals(l):
+    """The model's contact force and the model slave's position, per axis."""
     axes = task_axes(l)
-    return tuple(f"fe_model_{a}" for a in axes) + tuple(f"{a}s_model" for a in axes)
+    return SignalLayout([("fe_model", tuple(f"fe_model_{a}" for a in axes)),
+                         ("xs_model", tuple(f"{a}s_model" for a in axes))])
 
 
 @kernel
@@ -76,15 +78,16 @@ def model_step(p, model, chi_m, dt, f_e_out):
     receives the model's contact force at the start of the sample.
     """
     L = f_e_out.shape[0]
-    f_e_out[0] = wall_force(p.wall, model[0], model[L])
+    f_e_out[0] = wall_force(p.wall, model[0], model[xd_index(L, 0)])
     for i in range(1, L):
         f_e_out[i] = 0.0
     for i in range(L):
+        v = xd_index(L, i)
         f = (p.model_stiffness * (chi_m[i] - model[i])
-             + p.model_pd_damping * (chi_m[L + i] - model[L + i])
-             - f_e_out[i] - p.damping * model[L + i])
-        model[L + i] += dt * f / p.mass[i]
-        model[i] += dt * model[L + i]
+             + p.model_pd_damping * (chi_m[v] - model[v])
+             - f_e_out[i] - p.damping * model[v])
+        model[v] += dt * f / p.mass[i]
+        model[i] += dt * model[v]
 
 
 @kernel
@@ -107,11 +110,10 @@ def smith_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
     for i in range(L):
         s.f[i] = -force[i]
     gravity_compensated_torque(local, s.local, p.display.theta_g, meas.q, meas.qd, s.f, tau)
-    for j in range(2 * L):
-        tx[j] = s.chi[j]
+    put(tx, p.display.tx.chi_m, s.chi)
+    put(log, p.display.log.fe_model, s.f_model)
     for i in range(L):
-        log[i] = s.f_model[i]
-        log[L + i] = s.model[i]
+        log[p.display.log.xs_model + i] = s.model[i]   # the model's position
 
 
 register_half(SmithMasterState, smith_master_step)
@@ -141,7 +143,7 @@ def end_effector_mass(arm):
 def build(setup):
     g = setup.gains
     l = setup.l
-    display, mls = make_params(setup, "master", BACKWARD(l))
+    display, mls = make_params(setup, "master", BACKWARD(l), FORWARD(l), master_signals(l))
     mass = (np.full(l, g["model_mass"]) if g["model_mass"] > 0
             else end_effector_mass(setup.slave))
     wall = make_environment(MODELS[setup.environment.model], g["model_wall_x"], g["model_ke"],
@@ -153,7 +155,7 @@ def build(setup):
                              np.zeros((d, l)), np.zeros(l))
     master = ControllerHalf("master", params, state, sends=FORWARD(l), receives=BACKWARD(l),
                             n=setup.master.n, l=l, signals=master_signals(l))
-    sp, sls = make_params(setup, "slave", FORWARD(l))
+    sp, sls = make_params(setup, "slave", FORWARD(l), BACKWARD(l))
     slave = ControllerHalf("slave", sp, PositionForceSlaveState(sls, np.zeros(2 * l), np.zeros(l)),
                            sends=BACKWARD(l), receives=FORWARD(l), n=setup.slave.n, l=l)
     return master, slave

@@ -29,9 +29,9 @@ from collections import namedtuple
 import numpy as np
 
 from .._jit import kernel
-from ..signals import Layout
-from .base import ControllerHalf, ControllerSpec, register_half
-from .local import end_effector_state, gravity_compensated_torque, limit_force
+from ..signals import Layout, SignalLayout
+from .base import ControllerHalf, ControllerSpec, put, register_half
+from .local import end_effector_state, gravity_compensated_torque, limit_force, xd_index
 from .position_force import KEYS, make_params, master_display_force, slave_pd_force
 
 __all__ = ["SPEC", "passivity_controller", "FORWARD", "BACKWARD"]
@@ -51,8 +51,11 @@ TDPAMasterState = namedtuple("TDPAMasterState", ["local", "chi", "f", "energy"])
 TDPASlaveState = namedtuple("TDPASlaveState", ["local", "chi", "energy"])
 # energy = [E_in, E_out, dissipated] of this side's port
 
-SIGNALS_M = ("E_in_m", "E_out_m", "E_dissipated_m")
-SIGNALS_S = ("E_in_s", "E_out_s", "E_dissipated_s")
+def port_signals(side):
+    """The energies of one port's observer: ``energy = [E_in, E_out, dissipated]``."""
+    x = side[0]
+    return SignalLayout([("energy", (f"E_in_{x}", f"E_out_{x}", f"E_dissipated_{x}"))])
+
 
 _SMALL_SPEED2 = 1e-12
 
@@ -96,15 +99,14 @@ def tdpa_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
     # the device limit first: the observer then counts the force that is applied (the
     # controller's damping only lowers |f|, so the limit still holds after it)
     limit_force(p.local, s.local, force)
-    passivity_controller(force, s.chi[L:2 * L], -1.0, s.energy, rx[p.rx.E_in_s], p.local.dt)
+    xd = s.chi[xd_index(L, 0):xd_index(L, 0) + L]  # the velocity of chi
+    passivity_controller(force, xd, -1.0, s.energy, rx[p.rx.E_in_s], p.local.dt)
     for i in range(L):
         s.f[i] = -force[i]
     gravity_compensated_torque(p.local, s.local, p.theta_g, meas.q, meas.qd, s.f, tau)
-    for j in range(2 * L):
-        tx[j] = s.chi[j]
-    tx[2 * L] = s.energy[0]
-    for j in range(3):
-        log[j] = s.energy[j]
+    put(tx, p.tx.chi_m, s.chi)
+    tx[p.tx.E_in_m] = s.energy[0]
+    put(log, p.log.energy, s.energy)
 
 
 @kernel
@@ -113,13 +115,12 @@ def tdpa_slave_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
     end_effector_state(p.local, s.local, meas.q, meas.qd, s.chi)
     slave_pd_force(p, s.chi, rx[p.rx.chi_m:p.rx.chi_m + 2 * L], force)
     limit_force(p.local, s.local, force)  # first, as on the master
-    passivity_controller(force, s.chi[L:2 * L], 1.0, s.energy, rx[p.rx.E_in_m], p.local.dt)
+    xd = s.chi[xd_index(L, 0):xd_index(L, 0) + L]  # the velocity of chi
+    passivity_controller(force, xd, 1.0, s.energy, rx[p.rx.E_in_m], p.local.dt)
     gravity_compensated_torque(p.local, s.local, p.theta_g, meas.q, meas.qd, force, tau)
-    for j in range(L):
-        tx[j] = meas.force[j]
-    tx[L] = s.energy[0]
-    for j in range(3):
-        log[j] = s.energy[j]
+    put(tx, p.tx.f_e, meas.force)
+    tx[p.tx.E_in_s] = s.energy[0]
+    put(log, p.log.energy, s.energy)
 
 
 register_half(TDPAMasterState, tdpa_master_step)
@@ -128,15 +129,15 @@ register_half(TDPASlaveState, tdpa_slave_step)
 
 def build(setup):
     l = setup.l
-    mp, mls = make_params(setup, "master", BACKWARD(l))
-    sp, sls = make_params(setup, "slave", FORWARD(l))
+    mp, mls = make_params(setup, "master", BACKWARD(l), FORWARD(l), port_signals("master"))
+    sp, sls = make_params(setup, "slave", FORWARD(l), BACKWARD(l), port_signals("slave"))
     master = ControllerHalf("master", mp, TDPAMasterState(mls, np.zeros(2 * l), np.zeros(l),
                                                           np.zeros(3)),
                             sends=FORWARD(l), receives=BACKWARD(l), n=setup.master.n, l=l,
-                            signals=SIGNALS_M)
+                            signals=port_signals("master"))
     slave = ControllerHalf("slave", sp, TDPASlaveState(sls, np.zeros(2 * l), np.zeros(3)),
                            sends=BACKWARD(l), receives=FORWARD(l), n=setup.slave.n, l=l,
-                           signals=SIGNALS_S)
+                           signals=port_signals("slave"))
     return master, slave
 
 

@@ -36,10 +36,11 @@ import numpy as np
 
 from .._jit import kernel
 from ..keys import Key
-from ..signals import Layout, task_axes
+from ..signals import Layout, SignalLayout, task_axes
 from . import gains
 from .base import ControllerHalf, ControllerSpec, register_half
-from .local import end_effector_state, gravity_compensated_torque, gravity_parameters, make_kinematics, limit_force
+from .local import (end_effector_state, gravity_compensated_torque, gravity_parameters,
+                    make_kinematics, limit_force, xd_index)
 
 __all__ = ["SPEC", "master_wave", "slave_wave", "FORWARD", "BACKWARD"]
 
@@ -65,20 +66,24 @@ def BACKWARD(l):  # noqa: N802
 
 
 WaveParams = namedtuple("WaveParams", ["local", "theta_g", "b", "stiffness", "damping",
-                                       "drift_gain", "rx"])
+                                       "drift_gain", "rx", "tx", "log"])
 WaveMasterState = namedtuple("WaveMasterState", ["local", "chi", "f"])
 WaveSlaveState = namedtuple("WaveSlaveState", ["local", "chi", "x_sd", "xd_sd"])
 
 
 def master_signals(l):
+    """The master port's waves: the one it sends, ``u_m``, and the one it receives."""
     axes = task_axes(l)
-    return tuple(f"u_m{a}" for a in axes) + tuple(f"v_m{a}" for a in axes)
+    return SignalLayout([("u_m", tuple(f"u_m{a}" for a in axes)),
+                         ("v_m", tuple(f"v_m{a}" for a in axes))])
 
 
 def slave_signals(l):
+    """The slave port's waves and its reference velocity ``xd_sd``."""
     axes = task_axes(l)
-    return (tuple(f"u_s{a}" for a in axes) + tuple(f"v_s{a}" for a in axes)
-            + tuple(f"xd_sd{a}" for a in axes))
+    return SignalLayout([("u_s", tuple(f"u_s{a}" for a in axes)),
+                         ("v_s", tuple(f"v_s{a}" for a in axes)),
+                         ("xd_sd", tuple(f"xd_sd{a}" for a in axes))])
 
 
 @kernel
@@ -100,19 +105,20 @@ def wave_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
     end_effector_state(p.local, s.local, meas.q, meas.qd, s.chi)
     for i in range(L):
         v_m = rx[p.rx.v_s + i]
-        f_m, u_m = master_wave(p.b, s.chi[L + i], v_m)
+        f_m, u_m = master_wave(p.b, s.chi[xd_index(L, i)], v_m)
         force[i] = f_m
-        tx[i] = u_m
-        tx[L + i] = s.chi[i]  # the position, for the drift correction only
-        log[i] = u_m
-        log[L + i] = v_m
+        tx[p.tx.u_m + i] = u_m
+        tx[p.tx.x_m + i] = s.chi[i]  # the position, for the drift correction only
+        log[p.log.u_m + i] = u_m
+        log[p.log.v_m + i] = v_m
     # the device limit, on the force the wave asks for; when it acts, the wave sent is
     # that of the force applied, u_m = (b xd_m + F_m) / sqrt(2 b), as the transform needs
     if limit_force(p.local, s.local, force) < 1.0:
         r = math.sqrt(2.0 * p.b)
         for i in range(L):
-            tx[i] = (p.b * s.chi[L + i] + force[i]) / r
-            log[i] = tx[i]
+            u_m = (p.b * s.chi[xd_index(L, i)] + force[i]) / r
+            tx[p.tx.u_m + i] = u_m
+            log[p.log.u_m + i] = u_m
     for i in range(L):
         s.f[i] = -force[i]
     gravity_compensated_torque(p.local, s.local, p.theta_g, meas.q, meas.qd, s.f, tau)
@@ -128,7 +134,7 @@ def wave_slave_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
     for i in range(L):
         u_s = rx[p.rx.u_m + i]
         # F_s = K (x_sd - x_s) + B (xd_sd - xd_s) with xd_sd = (r u_s - F_s) / b
-        force[i] = ((p.damping * (r * u_s / b - s.chi[L + i])
+        force[i] = ((p.damping * (r * u_s / b - s.chi[xd_index(L, i)])
                      + p.stiffness * (s.x_sd[i] - s.chi[i])) / (1.0 + p.damping / b))
     # the device limit, before the waves: the wave returned and the reference velocity
     # are those of the force applied
@@ -136,11 +142,11 @@ def wave_slave_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
     for i in range(L):
         u_s = rx[p.rx.u_m + i]
         xd_sd, v_s = slave_wave(b, u_s, force[i])
-        tx[i] = v_s
+        tx[p.tx.v_s + i] = v_s
         s.xd_sd[i] = xd_sd
-        log[i] = u_s
-        log[L + i] = v_s
-        log[2 * L + i] = xd_sd
+        log[p.log.u_s + i] = u_s
+        log[p.log.v_s + i] = v_s
+        log[p.log.xd_sd + i] = xd_sd
         # the slave's reference: integral of the commanded velocity (+ drift correction)
         s.x_sd[i] += dt * (xd_sd + p.drift_gain * (rx[p.rx.x_m + i] - s.x_sd[i]))
     gravity_compensated_torque(p.local, s.local, p.theta_g, meas.q, meas.qd, force, tau)
@@ -157,10 +163,13 @@ def build(setup):
     for side, arm in (("master", setup.master), ("slave", setup.slave)):
         lp, ls = make_kinematics(arm, setup.dt, g["posture_stiffness"], g["posture_damping"],
                                  posture_law=g["posture_law"], posture_energy=g["posture_energy"])
-        receives = BACKWARD(l) if side == "master" else FORWARD(l)
+        receives, sends = ((BACKWARD(l), FORWARD(l)) if side == "master"
+                           else (FORWARD(l), BACKWARD(l)))
+        signals = master_signals(l) if side == "master" else slave_signals(l)
         params = WaveParams(lp, gravity_parameters(arm, g["gravity"]), float(g["wave_impedance"]),
                             float(g["slave_stiffness"]), float(g["slave_damping"]),
-                            float(g["drift_gain"]), receives.offsets(f"Wave{side}Offsets"))
+                            float(g["drift_gain"]), receives.offsets(f"Wave{side}Offsets"),
+                            sends.offsets(f"Wave{side}Sends"), signals.offsets(f"Wave{side}Log"))
         if side == "master":
             halves.append(ControllerHalf("master", params, WaveMasterState(
                 ls, np.zeros(2 * l), np.zeros(l)), sends=FORWARD(l), receives=BACKWARD(l),
