@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._jit import announce_compilation, jit_disabled
+from ._jit import announce_compilation
 from .channel import delay_samples, make_channel
 from .channel.models import make_schedules
 from .controllers import CONTROLLERS, LoopSetup
@@ -171,23 +171,18 @@ def make_plant(loop, side, integrator=None):
     """A fresh plant for ``side`` of a wired loop, at its start state: ``(plant, owner)``.
 
     The built-in rigid arm (:mod:`teledelay.plants.rigid`) for the master, and for the
-    slave with ``[slave] engine = "builtin"``; the MuJoCo slave
-    (:mod:`teledelay.plants.mujoco`) with ``engine = "mujoco"``, integrated by MuJoCo's
-    ``integrator`` (default :data:`teledelay.engines.mujoco_slave.INTEGRATOR`). ``owner``
-    is what the plant's memory belongs to and must be kept alive with it (the MuJoCo
-    model and data), or None.
+    slave with ``[slave] engine = "builtin"``; for another engine the plant that engine
+    registered (:func:`teledelay.plants.base.register_engine`: ``"mujoco"``, the MuJoCo
+    slave of :mod:`teledelay.plants.mujoco`), integrated by the engine's
+    ``integrator`` (MuJoCo's: default
+    :data:`teledelay.plants.mujoco.INTEGRATOR`). ``owner`` is what the plant's memory
+    belongs to and must be kept alive with it (the MuJoCo model and data), or None.
     """
     model, arm = loop.side(side)
-    if side == "slave" and loop.engine == "mujoco":
-        from .engines.mujoco_slave import INTEGRATOR, MujocoArm
-        from .plants.mujoco import mujoco_two_link
+    if side == "slave" and loop.engine != "builtin":
+        from .plants.base import engine
 
-        device = MujocoArm.from_loop(loop, integrator or INTEGRATOR)
-        if jit_disabled():  # the plant's calls of MuJoCo's C functions need the compiler
-            from .plants.device import DevicePlant
-
-            return DevicePlant(device, loop.setup.dt), device
-        return mujoco_two_link(device, copy_arm(model.arm), model.x0), device
+        return engine(loop.engine).plant(loop, integrator)
     return make_rigid_arm(model, arm.q0), None
 
 

@@ -11,9 +11,11 @@ calls per control sample, in this order (``docs/devices.md``)::
     device.advance(dt)        # a simulated device integrates [t_k, t_k+1]; a real one
                               # does nothing: its time is real
 
-Shipped devices: :class:`SimulatedArm` (the package's plant, one side) and
-:class:`~teledelay.engines.mujoco_slave.MujocoArm` (the slave arm and wall in MuJoCo,
-``[slave] engine = "mujoco"``). :func:`make_device` picks one from a scenario.
+Shipped devices: :class:`SimulatedArm` (the package's plant, one side) and the slave
+arm and wall in MuJoCo (``[slave] engine = "mujoco"``:
+:class:`~teledelay.plants.mujoco.MujocoArm` for the two-link slave,
+:class:`~teledelay.plants.mujoco.MujocoURDFArm` for a URDF one). :func:`make_device`
+picks one from a scenario.
 
 Who computes the gravity torque of the safe state
     The station does, with the controller's own model of the arm (the parameters its
@@ -35,13 +37,15 @@ __all__ = ["Device", "DeviceState", "DeviceLimits", "SimulatedArm", "make_device
 
 
 def make_device(loop, side):
-    """The device of ``side`` a wired loop's scenario names: a
-    :class:`~teledelay.engines.mujoco_slave.MujocoArm` for the slave with
-    ``[slave] engine = "mujoco"``, else a :class:`SimulatedArm`."""
-    if side == "slave" and loop.engine == "mujoco":
-        from ..engines.mujoco_slave import MujocoArm
+    """The device of ``side`` a wired loop's scenario names: for the slave with another
+    ``[slave] engine`` than ``"builtin"``, the device that engine registered
+    (:func:`teledelay.plants.base.register_engine`; ``"mujoco"``:
+    :class:`~teledelay.plants.mujoco.MujocoArm` or
+    :class:`~teledelay.plants.mujoco.MujocoURDFArm`), else a :class:`SimulatedArm`."""
+    if side == "slave" and loop.engine != "builtin":
+        from ..plants.base import engine
 
-        return MujocoArm.from_loop(loop)
+        return engine(loop.engine).device(loop)
     return SimulatedArm(loop, side)
 
 

@@ -9,7 +9,8 @@ The arm of one side
     (``docs/devices.md``): :func:`teledelay.devices.make_device` gives the simulator's
     own plant for that side (:class:`~teledelay.devices.SimulatedArm`, the very numbers
     of ``run``) or, for the slave with ``[slave] engine = "mujoco"``, the MuJoCo arm and
-    wall (:class:`~teledelay.engines.mujoco_slave.MujocoArm`). Each sample: ``read`` at
+    wall (:class:`~teledelay.plants.mujoco.MujocoArm` for the two-link slave,
+    :class:`~teledelay.plants.mujoco.MujocoURDFArm` for a URDF one). Each sample: ``read`` at
     ``t_k``, the half's step, the checks (finite values, the envelope and the device's
     declared limits), then ``command`` (or ``hold``, the safe state) and ``advance``
     over the period.

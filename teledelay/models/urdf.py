@@ -45,6 +45,7 @@ from .chain import (N_BODY_PARAMETERS, PRISMATIC, REVOLUTE, base_parameters_map,
                     task_rows)
 
 __all__ = ["load_chain", "LoadedChain", "SerialArm", "robot_path", "check_urdf", "EXAMPLE_ROBOTS",
+           "collision_shapes", "CollisionShape",
            "PACKAGE_ROBOTS", "MIN_LINK_MASS", "INERTIA_RTOL", "AXIS_MIN_NORM",
            "MASS_MATRIX_RCOND"]
 
@@ -671,60 +672,8 @@ def load_chain(source, tip, joints=None, lock=None, task="xyz", gravity=None):
         if not np.all(np.isfinite(g)):
             raise ValueError(f"gravity must be finite, got {g.tolist()}")
 
-    names = list(full.names)  # index 0 is the universe
-    if joints is None:
-        fid = _frame_id(full, tip)
-        if fid is None:
-            raise _no_frame(full, tip, label)
-        j = full.frames[fid].parentJoint
-        path_ids = []
-        while j > 0:
-            path_ids.append(j)
-            j = full.parents[j]
-        moving = sorted(path_ids)
-        if not moving:
-            raise ValueError(f"tip: frame {tip!r} is fixed to the base of {label}")
-    else:
-        if isinstance(joints, str):
-            joints = [joints]
-        moving = []
-        for name in joints:
-            if name not in names[1:]:
-                raise ValueError(f"joints: no joint {name!r} in {label}")
-            jid = names.index(name)
-            if jid in moving:
-                raise ValueError(f"joints: {name!r} is listed twice")
-            moving.append(jid)
-        if not moving:
-            raise ValueError("joints: at least one joint must move")
-        moving.sort()
-    moving_names = {names[j] for j in moving}
-    lock = {} if lock is None else dict(lock)
-    q_ref = pin.neutral(full)
-    for name, value in lock.items():
-        if name not in names[1:]:
-            raise ValueError(f"lock: no joint {name!r} in {label}")
-        jid = names.index(name)
-        if jid in moving:
-            raise ValueError(f"lock: joint {name!r} moves (it is in joints), it cannot be locked")
-        try:
-            value = float(value)
-        except (TypeError, ValueError):
-            raise ValueError(f"lock: {name!r} must be a number, got {value!r}") from None
-        if not math.isfinite(value):
-            raise ValueError(f"lock: {name!r} must be finite, got {value!r}")
-        jm = full.joints[jid]
-        kind = jm.shortname()
-        if jm.nq == 1 and jm.nv == 1:
-            q_ref[jm.idx_q] = value
-        elif kind in _JOINTS and jm.nq == 2:  # unbounded revolute: (cos, sin)
-            q_ref[jm.idx_q] = math.cos(value)
-            q_ref[jm.idx_q + 1] = math.sin(value)
-        else:
-            raise ValueError(f"lock: joint {name!r} is a {kind}; only 1-DOF joints take a value")
-    _check_moving_bodies(info, reason, [names[j] for j in moving],
-                         [name for name, value in lock.items() if float(value) != 0.0], path)
-    locked = [j for j in range(1, full.njoints) if j not in moving]
+    moving, moving_names, q_ref, locked = _moving_and_locked(
+        pin, full, info, reason, path, label, tip, joints, lock)
     try:
         model = pin.buildReducedModel(full, locked, q_ref) if locked else full
     except (RuntimeError, ValueError) as exc:  # pragma: no cover - pinocchio's own refusals
@@ -792,7 +741,7 @@ def load_chain(source, tip, joints=None, lock=None, task="xyz", gravity=None):
         # the leader moves: the follower (moving on its own, or locked) would not follow
         # it. A follower that moves while its leader is locked is a joint of its own
         # (test_chain's Panda finger, panda_finger_joint2, with panda_finger_joint1 locked).
-        if leader in moving_names and follower in names[1:]:
+        if leader in moving_names and follower in full.names[1:]:
             raise ValueError(f"source: joint {follower!r} mimics joint {leader!r} (<mimic>), "
                              "and teledelay moves every joint on its own: lock both, or "
                              "remove the <mimic>")
@@ -800,6 +749,162 @@ def load_chain(source, tip, joints=None, lock=None, task="xyz", gravity=None):
                        frame.placement.translation, g, rows)
     _check_mass_matrix(chain, theta, jtype, joint_names, lower, upper)
     return LoadedChain(chain, theta, joint_names, lower, upper)
+
+
+def _moving_and_locked(pin, full, info, reason, path, label, tip, joints, lock):
+    """Which joints of ``full`` move and which are locked, at which values: ``(moving,
+    moving_names, q_ref, locked)`` (the joint indices, their names, the configuration
+    locked joints are held at, the locked indices), with the refusals of
+    :func:`load_chain` for ``tip``, ``joints`` and ``lock``."""
+    names = list(full.names)  # index 0 is the universe
+    if joints is None:
+        fid = _frame_id(full, tip)
+        if fid is None:
+            raise _no_frame(full, tip, label)
+        j = full.frames[fid].parentJoint
+        path_ids = []
+        while j > 0:
+            path_ids.append(j)
+            j = full.parents[j]
+        moving = sorted(path_ids)
+        if not moving:
+            raise ValueError(f"tip: frame {tip!r} is fixed to the base of {label}")
+    else:
+        if isinstance(joints, str):
+            joints = [joints]
+        moving = []
+        for name in joints:
+            if name not in names[1:]:
+                raise ValueError(f"joints: no joint {name!r} in {label}")
+            jid = names.index(name)
+            if jid in moving:
+                raise ValueError(f"joints: {name!r} is listed twice")
+            moving.append(jid)
+        if not moving:
+            raise ValueError("joints: at least one joint must move")
+        moving.sort()
+    moving_names = {names[j] for j in moving}
+    lock = {} if lock is None else dict(lock)
+    q_ref = pin.neutral(full)
+    for name, value in lock.items():
+        if name not in names[1:]:
+            raise ValueError(f"lock: no joint {name!r} in {label}")
+        jid = names.index(name)
+        if jid in moving:
+            raise ValueError(f"lock: joint {name!r} moves (it is in joints), it cannot be locked")
+        try:
+            value = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"lock: {name!r} must be a number, got {value!r}") from None
+        if not math.isfinite(value):
+            raise ValueError(f"lock: {name!r} must be finite, got {value!r}")
+        jm = full.joints[jid]
+        kind = jm.shortname()
+        if jm.nq == 1 and jm.nv == 1:
+            q_ref[jm.idx_q] = value
+        elif kind in _JOINTS and jm.nq == 2:  # unbounded revolute: (cos, sin)
+            q_ref[jm.idx_q] = math.cos(value)
+            q_ref[jm.idx_q + 1] = math.sin(value)
+        else:
+            raise ValueError(f"lock: joint {name!r} is a {kind}; only 1-DOF joints take a value")
+    _check_moving_bodies(info, reason, [names[j] for j in moving],
+                         [name for name, value in lock.items() if float(value) != 0.0], path)
+    locked = [j for j in range(1, full.njoints) if j not in moving]
+    return moving, moving_names, q_ref, locked
+
+
+CollisionShape = namedtuple("CollisionShape", ["body", "link", "rot", "pos", "kind", "size",
+                                               "mesh", "scale"])
+CollisionShape.__doc__ = """One ``<collision>`` element of a URDF, placed on the chain of
+:func:`load_chain` (what :func:`collision_shapes` returns).
+
+body : int, the chain body that carries it (the body moved by joint ``body``, its frame
+    joint frame ``body``), or -1 for the base.
+link : str, the URDF link it belongs to (a locked link rides on the body it is locked to).
+rot, pos : (3, 3), (3,), its placement in that body's joint frame.
+kind : ``"mesh"``, ``"box"``, ``"sphere"``, ``"cylinder"`` or ``"capsule"``.
+size : tuple of float, the half sizes of a box, the radius of a sphere, the radius and
+    half length of a cylinder or capsule (empty for a mesh).
+mesh : str or None, the mesh file as resolved (``package://`` URIs looked up).
+scale : (3,) the mesh's scale.
+"""
+
+_FCL_SHAPES = {"Box": "box", "Sphere": "sphere", "Cylinder": "cylinder", "Capsule": "capsule"}
+
+
+def _package_dirs(path):
+    """Where ``package://`` URIs of the URDF at ``path`` are looked up: the share folder
+    of example-robot-data (its URDFs name ``package://example-robot-data/...``), then the
+    URDF's folder and every folder above it."""
+    dirs = []
+    share = _example_robot_data_share()
+    if share is not None:
+        dirs.append(str(share.parent))
+    folder = pathlib.Path(path).resolve().parent
+    dirs.extend(str(d) for d in (folder, *folder.parents))
+    return dirs
+
+
+def collision_shapes(source, tip, joints=None, lock=None):
+    """The URDF's collision geometry on the chain :func:`load_chain` builds from the same
+    ``source``, ``tip``, ``joints`` and ``lock`` (the same moving joints, the locked links
+    riding on the body they are locked to).
+
+    Read by Pinocchio (``buildGeomFromUrdf`` with the collision geometry, reduced by
+    ``buildReducedModel`` with the same locked joints and values), so the placements are
+    those of the chain's joint frames. Meshes are loaded to be found; a mesh that cannot
+    be found or read is refused.
+
+    Returns
+    -------
+    list of CollisionShape
+
+    Raises
+    ------
+    ValueError
+        ``"source: ..."`` when a collision element cannot be read (a missing mesh, a
+        geometry Pinocchio has no shape for), and the refusals of :func:`load_chain`.
+    """
+    pin = _import_pinocchio()
+    path = robot_path(source)
+    full, info, reason = _read_model(pin, path)
+    label = f"{source}" if not isinstance(source, pathlib.Path) else str(source)
+    _, _, q_ref, locked = _moving_and_locked(pin, full, info, reason, path, label, tip,
+                                             joints, lock)
+    geometry, error, _ = _quiet_call(
+        lambda: pin.buildGeomFromUrdf(full, str(path), pin.GeometryType.COLLISION,
+                                      package_dirs=_package_dirs(path)))
+    if error is not None:
+        lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+        said = [line.removeprefix("message:").strip() for line in lines
+                if line.startswith("message:")]  # coal's mesh loader: what it could not do
+        raise ValueError(f"source: cannot read the collision geometry of {label}: "
+                         f"{(said or lines or [type(error).__name__])[0]}")
+    model = full
+    if locked:
+        model, geometry = pin.buildReducedModel(full, geometry, locked, q_ref)
+    shapes = []
+    for obj in geometry.geometryObjects:
+        shape = obj.geometry
+        kind = _FCL_SHAPES.get(type(shape).__name__)
+        if kind == "box":
+            size = tuple(float(v) for v in shape.halfSide)
+        elif kind == "sphere":
+            size = (float(shape.radius),)
+        elif kind in ("cylinder", "capsule"):
+            size = (float(shape.radius), float(shape.halfLength))
+        elif obj.meshPath and obj.meshPath not in ("BOX", "SPHERE", "CYLINDER", "CAPSULE"):
+            kind, size = "mesh", ()
+        else:
+            raise ValueError(f"source: the collision geometry {obj.name!r} of {label} is a "
+                             f"{type(shape).__name__}, which has no shape here")
+        link = model.frames[obj.parentFrame].name
+        shapes.append(CollisionShape(
+            int(obj.parentJoint) - 1, link, np.array(obj.placement.rotation, dtype=np.float64),
+            np.array(obj.placement.translation, dtype=np.float64), kind, size,
+            obj.meshPath if kind == "mesh" else None,
+            np.array(obj.meshScale, dtype=np.float64)))
+    return shapes
 
 
 MASS_MATRIX_RCOND = 1e-12

@@ -23,15 +23,43 @@ A back-end registers its three kernels against its plant's type with
 :func:`register_plant`; the three functions below then call the right ones, in a
 compiled schedule (resolved when it is compiled, like the controller halves of
 :func:`teledelay.controllers.half_step`) and from Python alike.
+
+A back-end that simulates the slave in place of the built-in plant is an *engine*
+(``[slave] engine = NAME``): it registers, with :func:`register_engine`, how to make its
+plant and its device from a wired loop, and :func:`teledelay.simulation.make_plant` and
+:func:`teledelay.devices.make_device` find it by the scenario's name (:func:`engine`).
 """
+
+from collections import namedtuple
 
 from numba.core import types
 from numba.extending import overload
 
 __all__ = ["register_plant", "plant_sense", "plant_command", "plant_advance",
-           "is_plant"]
+           "is_plant", "register_engine", "engine", "Engine"]
 
 _BACKENDS = {}
+_ENGINES = {}
+
+Engine = namedtuple("Engine", ["plant", "device"])
+Engine.__doc__ = """An engine of the slave: ``plant(loop, integrator=None)`` gives ``(plant,
+owner)`` (the owner keeps the plant's memory alive), ``device(loop)`` a
+:class:`~teledelay.devices.Device` at the loop's start state."""
+
+
+def register_engine(name, plant, device):
+    """Declare the engine ``name`` (``[slave] engine = name``): how to make its plant
+    and its device from a wired loop (see :data:`Engine`)."""
+    _ENGINES[name] = Engine(plant, device)
+
+
+def engine(name):
+    """The :data:`Engine` registered as ``name``; KeyError naming the known ones."""
+    try:
+        return _ENGINES[name]
+    except KeyError:
+        raise KeyError(f"no slave engine {name!r} (registered: "
+                       f"{', '.join(sorted(_ENGINES)) or 'none'})") from None
 
 
 def register_plant(plant_type, sense, command, advance):

@@ -11,7 +11,10 @@ workspace, naming the key. A URDF no physical arm has (a negative or missing mas
 impossible inertia, a zero joint axis, a closed loop, a moving ``<mimic>`` joint, see
 :func:`teledelay.models.urdf.check_urdf`) is refused as ``<arm>.urdf``, in one line; a
 two-link slave MuJoCo would refuse (``[slave] engine = "mujoco"``, links too light for
-its inertia check) as ``slave.m1`` / ``slave.m2``, before anything is built.
+its inertia check) as ``slave.m1`` / ``slave.m2``, before anything is built; a URDF
+slave MuJoCo cannot build (a collision mesh it cannot find or read, such as a COLLADA
+``.dae``, or an inertia it refuses) as ``slave.urdf``, MuJoCo's reason at the end of the
+line (:func:`teledelay.plants.mujoco.check_urdf_slave` compiles the arm once).
 
 URDF arms are loaded with pinocchio (the ``robots`` extra) and kept in a cache, so that
 a sweep of many runs reads each robot once.
@@ -107,7 +110,7 @@ def resolve_arms(sc, folder=None):
                     f"simulation.gravity: the closed-form two-link arm of eq. (59) takes "
                     f"gravity along y only (its plane is x-y), got {sim['gravity']}")
             if name == "slave" and arm.get("engine", "builtin") == "mujoco":
-                from ..engines.mujoco_slave import check_slave_arm
+                from ..plants.mujoco import check_slave_arm
 
                 check_slave_arm(arm["m1"], arm["m2"], arm["l1"], arm["l2"], where=name)
             if arm["start"] is None:
@@ -121,6 +124,10 @@ def resolve_arms(sc, folder=None):
             if candidate.is_file():
                 arm["urdf"] = str(candidate.resolve())
         robot = urdf_arm(arm, sim["gravity"], where=name)
+        if name == "slave" and arm.get("engine", "builtin") == "mujoco":
+            from ..plants.mujoco import check_urdf_slave
+
+            check_urdf_slave(arm, robot, sim["gravity"], where=name)
         n = robot.n_joints
         if not arm["posture"]:
             arm["posture"] = [float(v) for v in robot.neutral]

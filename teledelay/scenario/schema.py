@@ -147,7 +147,8 @@ SECTIONS = {
     "slave": _arm_keys() + (
         Key("engine", "str", "builtin",
             "what simulates the slave arm and its environment: the package's own plant, "
-            "or MuJoCo (two-link slave only; pip install 'teledelay[mujoco]')",
+            "or MuJoCo (the two-link slave or a URDF slave, its collision meshes inert: only "
+            "the tip touches the wall; pip install 'teledelay[mujoco]')",
             choices=("builtin", "mujoco")),
     ),
     "uncertainty": (
