@@ -112,8 +112,8 @@ The contact force
     package's tip Jacobian, task rows): exactly when ``J`` is square (the two-link
     arm), in the least-squares sense ``J J^T F = J c`` otherwise (the force lies in the
     task's span: the normal does). The frictionless contact's force passes through the
-    sphere's centre, the tip, so both readings are the same force (to 1e-12 N on the
-    Panda). It is read at ``t_k`` under the torque held over the previous period
+    sphere's centre, the tip, so both readings are the same force (2e-16 N apart at a
+    contact state of the Panda; ``tests/test_mujoco_urdf.py``). It is read at ``t_k`` under the torque held over the previous period
     (MuJoCo's soft contact depends on the acceleration, so on the torque, through
     ``m_a``).
 
