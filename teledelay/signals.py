@@ -174,7 +174,9 @@ def _offsets_type(type_name, fields):
                              f"{_SEPARATOR!r} to be handed to the kernels")
     key = (type_name, tuple(fields))
     if key not in _OFFSET_TYPES:
-        qualname = _SEPARATOR.join((type_name,) + key[1])
+        # ``Name__a__b``; a type of no fields is ``Name__``, so that every name has the
+        # separator :func:`__getattr__` recognises
+        qualname = _SEPARATOR.join((type_name,) + key[1]) if key[1] else type_name + _SEPARATOR
         cls = namedtuple(type_name, key[1])
         cls.__qualname__ = qualname
         cls.__module__ = __name__
@@ -192,6 +194,8 @@ def named_offsets(type_name, offsets):
 def __getattr__(name):
     """The offsets classes by their pickled names (see :func:`_offsets_type`)."""
     parts = name.split(_SEPARATOR)
+    if parts[1:] == [""] and parts[0].isidentifier():  # a type of no fields
+        return _offsets_type(parts[0], ())
     if len(parts) >= 2 and all(p.isidentifier() for p in parts):
         return _offsets_type(parts[0], tuple(parts[1:]))
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -171,3 +171,43 @@ def test_the_predictor_counters_are_named():
     assert counters["dropped"][0] == dropped_maps(q) == 4
     assert counters["front"][0] + counters["back"][0] == 3
     assert dropped_maps(make_window(4, 2)) == 0
+
+
+def test_every_offsets_type_is_found_by_its_name_in_a_fresh_process():
+    """The compile cache pickles the kernels' argument types by name: a process that has
+    built other controllers must still find each one, those of no fields too (else it
+    cannot read the loop's cache index and compiles, and rewrites it, again)."""
+    import pickle
+    import subprocess
+    import sys
+
+    from teledelay.signals import SignalLayout
+
+    types = [type(SignalLayout().offsets("SomeHalfLog")),
+             type(Layout([("chi_m", 4), ("f_e", 2)]).offsets("SomeOffsets"))]
+    blob = pickle.dumps(types)
+    code = ("import pickle, sys; types = pickle.loads(sys.stdin.buffer.read()); "
+            "print(' '.join(t.__qualname__ + ':' + ','.join(t._fields) for t in types))")
+    out = subprocess.run([sys.executable, "-c", code], input=blob, capture_output=True,
+                         check=True).stdout.decode().split()
+    assert out == ["SomeHalfLog__:", "SomeOffsets__chi_m__f_e:chi_m,f_e"]
+
+
+def test_the_loop_cache_index_reads_in_a_process_that_built_nothing():
+    import pickle
+    import subprocess
+    import sys
+
+    from teledelay import schedule
+
+    teledelay.simulate("paper-fig3", controller="position-force",
+                       overrides={"simulation.duration": 0.01})
+    index = schedule.run_samples._cache._cache_file._index_path
+    code = ("import pickle, sys, teledelay.signals\n"
+            "with open(sys.argv[1], 'rb') as f:\n"
+            "    pickle.load(f)\n"
+            "    stamp, overloads = pickle.loads(f.read())\n"
+            "print(len(overloads))")
+    run = subprocess.run([sys.executable, "-c", code, index], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr.strip().splitlines()[-1:]
+    assert int(run.stdout) >= 1
