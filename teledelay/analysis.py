@@ -274,6 +274,10 @@ def _check_probe(scenario, point):
         raise ScenarioError("environment.model: analyze needs the scenario's wall (the contact "
                             "point, and the second equation of the hybrid matrix); "
                             "the scenario has none (\"free\")")
+    normal = [float(v) for v in env.get("normal") or [1.0]]
+    if normal[0] != 1.0:
+        raise ScenarioError(f"environment.normal: analyze probes the wall along x (the "
+                            f"hybrid matrix of the x axis); this wall's normal is {normal}")
     if x_op[0] <= float(env["wall_x"]):
         raise ScenarioError(f"operator.target: the hand's operating point x = {x_op[0]:g} m "
                             f"does not reach the wall (environment.wall_x = "

@@ -374,7 +374,9 @@ class _Figure:
         self.ref = np.zeros((len(index), 3))
         self.ref[:, :l] = np.array(refs)
         env = scenario["environment"]
-        self.wall = (arms["s"].x0[0] + env["wall_x"]) if env["model"] == "wall" else None
+        # the wall as the plane x = const; a wall of another normal is not drawn
+        x_wall = env["model"] == "wall" and (env.get("normal") or [1.0])[0] == 1.0
+        self.wall = (arms["s"].x0[0] + env["wall_x"]) if x_wall else None
         self.forces = {s: np.column_stack([trace[f"f{'h' if s == 'm' else 'e'}{a}"]
                                            for a in "xyz"[:l]])[index] for s in SIDES}
         zoom = self.zoom = _zoom_axes([self.tips["m"], self.tips["s"], self.ref], l)

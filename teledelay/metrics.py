@@ -16,7 +16,15 @@ means it to match, and every controller is measured the same way:
 
 Free motion: every controller is measured over the same window of its own run, the
 samples ``k`` with ``transient <= t_k`` and ``k`` before that run's first contact (the
-first sample with ``f_e,x > 0``; the whole run after the transient if it never touches).
+first sample with ``n . f_e > 0``; the whole run after the transient if it never touches).
+
+The wall (``n``: its unit normal, ``environment.normal``, the x axis by default):
+``max_penetration`` and ``steady_penetration`` are those of ``n . x_s - wall_x``; the
+contact, the felt impedance, the settling forces and the steady mismatches are taken
+along ``n``, and a run against a wall reports its steady forces along it
+(``steady_fe_normal``, ``steady_fm_normal``, ``steady_fh_normal``, ``steady_fs_normal``)
+beside the x components of the contract (``steady_fex`` ...). For the paper's wall the
+two are the same numbers.
 
 ``free_motion_fh_rms``, ``free_motion_fh_peak``
     RMS and maximum of ``|f_h|``, the hand's force: what the operator exerts and feels
@@ -32,7 +40,7 @@ per-sample errors are trace columns ``zm_x, zm_y (, zm_z), zs_x, ...``.
 Energy (``channel_energy_*``, ``teleoperator_energy_*``): see :func:`energy_flows`;
 ``*_min`` is the lowest the cumulative energy went (0 for a passive run). Felt
 impedance (``felt_stiffness``, ``felt_damping``: fitted from the hand's force ``f_h``
-against ``x_m``, ``xd_m`` in contact): :func:`felt_impedance`, compared with the wall's
+against ``x_m``, ``xd_m`` in contact, along the normal): :func:`felt_impedance`, compared with the wall's
 ``k_e``, ``b_e`` through ``transparency_error = |Z_felt - Z_e| / |Z_e|`` with
 ``Z = k + j 2 pi f b`` at ``f = 1`` Hz, in the band where a hand feels a wall. It is
 reported only when the hand reference moves during the contact (by more than twice
@@ -53,7 +61,7 @@ import math
 import numpy as np
 
 __all__ = ["compute_metrics", "energy_flows", "felt_impedance", "impedance_errors",
-           "FORCE_FLOOR",
+           "FORCE_FLOOR", "wall_normal", "normal_component",
            "TRANSPARENCY_FREQUENCY", "METRIC_NAMES"]
 
 FORCE_FLOOR = 0.01  # N: smallest force band used for settling
@@ -75,7 +83,8 @@ METRIC_NAMES = (
     "peak_fs", "peak_fs_after_transient", "peak_fe", "peak_fe_after_transient",
     "max_penetration", "steady_xm", "steady_ym", "steady_zm", "steady_xs", "steady_ys",
     "steady_zs", "steady_fhx",
-    "steady_fmx", "steady_fsx", "steady_fex", "steady_penetration",
+    "steady_fmx", "steady_fsx", "steady_fex", "steady_fh_normal", "steady_fm_normal",
+    "steady_fs_normal", "steady_fe_normal", "steady_penetration",
     "steady_contact_force_mismatch", "steady_slave_force_mismatch",
     "channel_energy_master", "channel_energy_slave", "channel_energy_total",
     "channel_energy_min", "teleoperator_energy_total", "teleoperator_energy_min",
@@ -90,6 +99,24 @@ METRIC_NAMES = (
 def _axes(trace):
     """The task coordinates of a trace: ``"xy"`` or ``"xyz"``."""
     return "xyz" if "zm" in trace or "zs" in trace else "xy"
+
+
+def wall_normal(scenario, axes):
+    """The wall's unit normal as ``{axis letter: component}``, the zero components left
+    out (``environment.normal``; the x axis when a scenario has none)."""
+    normal = scenario["environment"].get("normal") or [1.0]
+    return {c: float(w) for c, w in zip(axes, normal) if w != 0.0}
+
+
+def normal_component(trace, column, normal):
+    """A vector signal's component along the wall's ``normal`` (:func:`wall_normal`),
+    sample by sample; ``column(c)`` names its column of axis ``c``. For an axis normal
+    this is that column itself (``fex`` for the paper's wall), bit for bit."""
+    acc = None
+    for c, w in normal.items():
+        term = trace[column(c)] if w == 1.0 else w * trace[column(c)]
+        acc = term if acc is None else acc + term
+    return acc
 
 
 def _dot(trace, a, b):
@@ -124,10 +151,11 @@ def energy_flows(trace, dt):
     return out
 
 
-def felt_impedance(trace, samples):
+def felt_impedance(trace, samples, normal=None):
     """Stiffness and damping the operator feels in contact: ``f_h = k (x_m - c) + b xd_m``.
 
-    Least squares over ``samples`` (indices in contact). Returns ``(k, b, r2)``, or
+    Along the wall's ``normal`` (:func:`wall_normal`; the x axis by default), by least
+    squares over ``samples`` (indices in contact). Returns ``(k, b, r2)``, or
     ``None`` when the samples do not excite the fit. The fit identifies the device only
     if the operator's reference moves during the contact: with the PD hand holding a
     fixed reference, ``f_h = K_h (x_h - x_m) - B_h xd_m`` holds on every sample and a
@@ -135,9 +163,10 @@ def felt_impedance(trace, samples):
     """
     if samples.size < 10:
         return None
-    x = trace["xm"][samples]
-    v = trace["vxm"][samples]
-    f = trace["fhx"][samples]
+    normal = {"x": 1.0} if normal is None else normal
+    x = normal_component(trace, lambda c: f"{c}m", normal)[samples]
+    v = normal_component(trace, lambda c: f"v{c}m", normal)[samples]
+    f = normal_component(trace, lambda c: f"fh{c}", normal)[samples]
     A = np.column_stack([x, v, np.ones_like(x)])
     scale = np.linalg.norm(A, axis=0)
     if np.any(scale == 0):
@@ -153,14 +182,17 @@ def felt_impedance(trace, samples):
     return float(coef[0]), float(coef[1]), (float(r2) if r2 is not None else None)
 
 
-def _reference_moves(scenario, times, by):
-    """Whether the hand reference spans more than ``by`` (m, along x) over ``times``."""
+def _reference_moves(scenario, times, by, normal):
+    """Whether the hand reference spans more than ``by`` (m, along the wall's normal)
+    over ``times``."""
     from .models.operator import hand_reference_axis, operator_from_section
 
     if times.size == 0:
         return False
     model = operator_from_section(scenario["operator"])
-    xs = np.array([hand_reference_axis(model, float(tk), 0)[0]
+    axis = {c: i for i, c in enumerate("xyz")}
+    xs = np.array([sum(w * hand_reference_axis(model, float(tk), axis[c])[0]
+                       for c, w in normal.items())
                    for tk in times[:: max(1, times.size // 2000)]])
     return bool(np.ptp(xs) > by)
 
@@ -274,9 +306,15 @@ def compute_metrics(trace, scenario, forward_delay_steps, backward_delay_steps, 
         return all(_columns(g, axes)[0] in trace for g in groups)
 
     wall = env["model"] == "wall"
+    normal = wall_normal(scenario, axes)
+
+    def along(column):
+        return normal_component(trace, column, normal)
+
     first_contact = None
     if has("fe"):
-        contact = np.nonzero(trace["fex"] > 0.0)[0]
+        fe_n = along(lambda c: f"fe{c}")  # the contact force along the wall's normal
+        contact = np.nonzero(fe_n > 0.0)[0]
         first_contact = int(contact[0]) if contact.size else None
         out["first_contact_time"] = float(t[first_contact]) if first_contact is not None else None
 
@@ -326,11 +364,11 @@ def compute_metrics(trace, scenario, forward_delay_steps, backward_delay_steps, 
         out[f"peak_{name}"] = float(np.max(mag))
         out[f"peak_{name}_after_transient"] = float(np.max(mag[after])) if skip < n else None
 
-    # the wall (along x, the first task axis)
+    # the wall, along its normal
     pen = None
     if has("xs"):
         if wall:
-            pen = np.maximum(trace["xs"] - env["wall_x"], 0.0)
+            pen = np.maximum(along(lambda c: f"{c}s") - env["wall_x"], 0.0)
             out["max_penetration"] = float(np.max(pen))
         else:
             out["max_penetration"] = None
@@ -341,14 +379,20 @@ def compute_metrics(trace, scenario, forward_delay_steps, backward_delay_steps, 
     for col in [f"{c}m" for c in axes] + [f"{c}s" for c in axes] + ["fhx", "fmx", "fsx", "fex"]:
         if col in trace:
             out[f"steady_{col}"] = float(np.mean(trace[col][last]))
+    steady_n = {}  # the forces along the wall's normal
+    for name in ("fh", "fm", "fs", "fe"):
+        if has(name):
+            steady_n[name] = float(np.mean(along(lambda c, name=name: f"{name}{c}")[last]))
+            if wall:
+                out[f"steady_{name}_normal"] = steady_n[name]
     if pen is not None:
         out["steady_penetration"] = float(np.mean(pen[last]))
     if has("fe", "fm"):
-        fe_ss, fm_ss = out["steady_fex"], out["steady_fmx"]
+        fe_ss, fm_ss = steady_n["fe"], steady_n["fm"]
         out["steady_contact_force_mismatch"] = (abs(fe_ss - R * fm_ss) / abs(fe_ss)
                                                 if abs(fe_ss) > 1e-9 else None)
     if has("fs", "fh"):
-        fh_ss, fs_ss = out["steady_fhx"], out["steady_fsx"]
+        fh_ss, fs_ss = steady_n["fh"], steady_n["fs"]
         out["steady_slave_force_mismatch"] = (abs(fs_ss - R * fh_ss) / abs(R * fh_ss)
                                               if abs(fh_ss) > 1e-9 else None)
 
@@ -374,9 +418,10 @@ def compute_metrics(trace, scenario, forward_delay_steps, backward_delay_steps, 
         # the impedance the operator feels in contact, next to the wall's
         fit = None
         if first_contact is not None and wall:
-            in_contact = np.nonzero((trace["fex"] > 0.0) & (np.arange(n) >= skip))[0]
-            if _reference_moves(scenario, t[in_contact], 2.0 * mcfg["position_tolerance"]):
-                fit = felt_impedance(trace, in_contact)
+            in_contact = np.nonzero((fe_n > 0.0) & (np.arange(n) >= skip))[0]
+            if _reference_moves(scenario, t[in_contact], 2.0 * mcfg["position_tolerance"],
+                                normal):
+                fit = felt_impedance(trace, in_contact, normal)
         if fit is not None:
             k_f, b_f, r2 = fit
             w = 2.0 * math.pi * TRANSPARENCY_FREQUENCY
@@ -396,9 +441,10 @@ def compute_metrics(trace, scenario, forward_delay_steps, backward_delay_steps, 
     if has("xm", "xs", "fe", "fh"):
         ptol = mcfg["position_tolerance"]
         signals = [(trace[f"{c}{side}"], ptol) for c in axes for side in "sm"]
-        for col in ("fex", "fhx"):
-            final = abs(float(np.mean(trace[col][last])))
-            signals.append((trace[col], max(FORCE_FLOOR, mcfg["force_tolerance"] * final)))
+        for name in ("fe", "fh"):  # along the wall's normal
+            force = along(lambda c, name=name: f"{name}{c}")
+            final = abs(float(np.mean(force[last])))
+            signals.append((force, max(FORCE_FLOOR, mcfg["force_tolerance"] * final)))
         if stable and t[-1] - window_start > 0:
             settled, settling_time = _settling(t, signals, window_start)
         else:

@@ -59,34 +59,54 @@ def _positions(ax, res, title=None):
                 label="$z_m$")
         ax.plot(t, tr["zs"], color=COLORS["slave"], lw=1.0, alpha=0.8, ls=":", label="$z_s$")
     env = res.scenario["environment"]
-    if env["model"] == "wall":
-        ax.axhline(env["wall_x"], color="0.5", lw=0.8, ls=":", label="wall")
+    axis = _wall_axis(res)
+    if env["model"] == "wall" and axis is not None:  # the wall across one task axis
+        c, sign = axis
+        ax.axhline(sign * env["wall_x"], color="0.5", lw=0.8, ls=":",
+                   label="wall" if c == "x" else f"wall (along {c})")
     ax.set_ylabel("position (m)")
     ax.legend(loc="lower right", fontsize=7, ncol=4 if "zm" in tr else 3)
     if title:
         ax.set_title(title, fontsize=9)
 
 
+def _wall_axis(res):
+    """``(axis letter, sign)`` when the wall's normal is a task axis, else ``None``."""
+    from .metrics import wall_normal
+
+    normal = wall_normal(res.scenario, "xyz")
+    if len(normal) == 1:
+        (c, w), = normal.items()
+        return c, 1.0 if w > 0 else -1.0
+    return None
+
+
 def _forces(ax, res, first, second, transient):
+    """Two forces along the wall's normal: the x components for the paper's wall."""
+    from .metrics import normal_component, wall_normal
+
     tr = res.trace
     t = tr["t"]
-    (c1, l1, col1), (c2, l2, col2) = first, second
-    lims = _limits(t, [tr[c1], tr[c2]], transient)
-    ax.plot(t, tr[c1], color=col1, label=l1)
-    ax.plot(t, tr[c2], color=col2, label=l2, ls="--")
+    normal = wall_normal(res.scenario, "xyz" if "zm" in tr or "zs" in tr else "xy")
+    (g1, l1, col1), (g2, l2, col2) = first, second
+    s1 = normal_component(tr, lambda c: f"{g1}{c}", normal)
+    s2 = normal_component(tr, lambda c: f"{g2}{c}", normal)
+    lims = _limits(t, [s1, s2], transient)
+    ax.plot(t, s1, color=col1, label=l1)
+    ax.plot(t, s2, color=col2, label=l2, ls="--")
     ax.set_ylim(*lims)
-    _off_scale_note(ax, t, [(l1, tr[c1]), (l2, tr[c2])], lims)
-    ax.set_ylabel("force, x (N)")
+    _off_scale_note(ax, t, [(l1, s1), (l2, s2)], lims)
+    ax.set_ylabel("force, x (N)" if normal == {"x": 1.0} else "force along the wall normal (N)")
     ax.legend(loc="upper right", fontsize=7)
 
 
 def _panel_column(axes, res, title):
     transient = res.scenario["metrics"]["transient"]
     _positions(axes[0], res, title)
-    _forces(axes[1], res, ("fmx", "$F_m$ (master)", COLORS["master"]),
-            ("fex", "$F_e$ (environment)", COLORS["env"]), transient)
-    _forces(axes[2], res, ("fhx", "$F_h$ (hand)", COLORS["hand"]),
-            ("fsx", "$F_s$ (slave)", COLORS["slave"]), transient)
+    _forces(axes[1], res, ("fm", "$F_m$ (master)", COLORS["master"]),
+            ("fe", "$F_e$ (environment)", COLORS["env"]), transient)
+    _forces(axes[2], res, ("fh", "$F_h$ (hand)", COLORS["hand"]),
+            ("fs", "$F_s$ (slave)", COLORS["slave"]), transient)
     axes[2].set_xlabel("time (s)")
     t = res.trace["t"]
     t0 = float(t[0]) if t.size else 0.0

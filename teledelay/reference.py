@@ -177,9 +177,11 @@ class _Plant:
 
     def contact_force(self, chi_s):
         env = self.env
-        if env["model"] == "wall" and chi_s[0] > env["wall_x"]:
-            f = env["ke"] * (chi_s[0] - env["wall_x"]) + env["be"] * chi_s[2]
-            return np.array([max(f, 0.0), 0.0])
+        n = np.asarray(env["normal"], dtype=float)  # into the wall
+        x, xd = n @ chi_s[0:2], n @ chi_s[2:4]
+        if env["model"] == "wall" and x > env["wall_x"]:
+            f = env["ke"] * (x - env["wall_x"]) + env["be"] * xd
+            return max(f, 0.0) * n
         return np.zeros(2)
 
     def forces(self, t, y):

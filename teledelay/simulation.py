@@ -127,7 +127,8 @@ def build_loop(scenario):
     n_steps = sample_count(sim)
     operator = operator_from_section(scenario["operator"])
     env = scenario["environment"]
-    environment = make_environment(env["model"], env["wall_x"], env["ke"], env["be"])
+    environment = make_environment(env["model"], env["wall_x"], env["ke"], env["be"],
+                                   env["normal"])
     scale = scenario["uncertainty"]["mass_scale"]
     gravity = sim["gravity"]
     master = arm_setup(scenario["master"], scale, gravity)

@@ -34,7 +34,7 @@ def _simulated_slave(loop):
 
 
 def _mujoco_slave(loop):
-    from teledelay.engines.mujoco_slave import MujocoArm
+    from teledelay.plants.mujoco import MujocoArm
 
     return MujocoArm.from_loop(loop)
 
@@ -121,7 +121,7 @@ def test_the_device_is_the_scenario_s():
     assert isinstance(make_device(_loop(), "master"), SimulatedArm)
     assert isinstance(make_device(_loop(), "slave"), SimulatedArm)
     if HAS_MUJOCO:
-        from teledelay.engines.mujoco_slave import MujocoArm
+        from teledelay.plants.mujoco import MujocoArm
 
         loop = _loop(**{"slave.engine": "mujoco"})
         assert isinstance(make_device(loop, "slave"), MujocoArm)

@@ -9,8 +9,8 @@ mujoco = pytest.importorskip("mujoco")
 
 import teledelay  # noqa: E402
 from teledelay.devices import SimulatedArm  # noqa: E402
-from teledelay.engines.mujoco_slave import (INTEGRATOR, MujocoArm, rendered_wall,  # noqa: E402
-                                            slave_mjcf, to_relative)
+from teledelay.plants.mujoco import (INTEGRATOR, MujocoArm, rendered_wall,  # noqa: E402
+                                     slave_mjcf, to_relative)
 from teledelay.keys import ScenarioError  # noqa: E402
 from teledelay.models import arm as two_link  # noqa: E402
 from teledelay.models.environment import contact_force, make_environment  # noqa: E402

@@ -253,6 +253,19 @@ def test_panda_wall_with_a_mujoco_slave_settles_where_the_builtin_one_does():
     assert m["steady_fex"] == pytest.approx(b["steady_fex"], rel=1e-3)
 
 
+def test_panda_table_with_a_mujoco_slave_rests_where_the_builtin_one_does():
+    """The table under the tip (normal -z) as a MuJoCo plane: the same steady state."""
+    res = teledelay.simulate("panda-table", overrides={"slave.engine": "mujoco"})
+    builtin = teledelay.simulate("panda-table")
+    m, b = res.metrics, builtin.metrics
+    assert res.stable and m["settled"] and m["status"] == "completed"
+    assert m["steady_fe_normal"] > 0.3 and np.max(np.abs(res.trace["fex"])) < 1e-12  # N
+    assert abs(m["steady_fe_normal"] - m["steady_fm_normal"]) <= 0.01 * m["steady_fe_normal"]
+    for key in ("steady_xs", "steady_ys", "steady_zs"):
+        assert abs(m[key] - b[key]) < 1e-3  # m
+    assert m["steady_zs"] == pytest.approx(-(0.1 + m["steady_penetration"]), abs=1e-9)
+
+
 def test_the_soft_contact_adds_a_few_percent_of_the_panda_tips_inertia():
     """``m_a`` against the tip's inertia along the normal, ``1 / (n^T J M^-1 J^T n)``,
     where panda-wall's MuJoCo slave rests on the wall (docs: the module docstring)."""
@@ -315,5 +328,5 @@ def test_the_normal_must_be_a_unit_vector_of_the_task():
     arm = _panda()
     env = make_environment("wall", 0.05, 30.0, 1.0)
     for bad in ((1.0, 1.0, 0.0), (1.0, 0.0), (math.nan, 0.0, 1.0)):
-        with pytest.raises(ValueError, match="^normal: "):
+        with pytest.raises(ValueError, match="^the wall normal "):
             _device(arm, env, normal=bad)

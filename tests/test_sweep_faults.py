@@ -389,10 +389,21 @@ def test_the_keys_validated_once_per_value_are_read_by_no_cross_check():
             if (isinstance(node, ast.Assign) and isinstance(node.value, ast.Dict)
                     and any(getattr(t, "id", None) == "SECTIONS" for t in node.targets)):
                 table.update(id(k) for k in node.value.keys)
+        # sc["environment"]["normal"] reads one key of a section, not the whole section:
+        # it counts as the word "environment.normal", not "environment"
+        keyed = {}
+        for n in ast.walk(tree):
+            if (isinstance(n, ast.Subscript) and isinstance(n.value, ast.Subscript)
+                    and isinstance(n.slice, ast.Constant) and isinstance(n.slice.value, str)
+                    and isinstance(n.value.slice, ast.Constant)
+                    and isinstance(n.value.slice.value, str)):
+                keyed[id(n.value.slice)] = f"{n.value.slice.value}.{n.slice.value}"
         for n in ast.walk(tree):
             if id(n) in table:
                 continue
-            if isinstance(n, ast.Constant) and isinstance(n.value, str):
+            if id(n) in keyed:
+                words.add(keyed[id(n)])
+            elif isinstance(n, ast.Constant) and isinstance(n.value, str):
                 words.add(n.value)
             elif isinstance(n, ast.Attribute):
                 words.add(n.attr)
@@ -403,7 +414,7 @@ def test_the_keys_validated_once_per_value_are_read_by_no_cross_check():
         section, name = dotted.split(".")
         assert name in {k.name for k in scenario.SECTIONS[section]}, dotted
         assert name not in words and section not in words, dotted
-        assert not any(dotted in text for text in words), dotted
+        assert not any(dotted in text for text in words), dotted  # also sc[...][...] reads
     # a controller gain that defaults to one of them must accept all its values
     for spec in CONTROLLERS.values():
         for key in spec.keys:

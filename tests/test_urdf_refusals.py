@@ -295,7 +295,7 @@ def test_a_mujoco_slave_too_light_for_mujoco_is_refused_naming_the_mass(tmp_path
 def test_the_mujoco_mass_check_is_mujocos_own():
     """Just above the bound MuJoCo builds the slave, just below it refuses it."""
     mujoco = pytest.importorskip("mujoco")
-    from teledelay.engines.mujoco_slave import check_slave_arm, slave_mjcf
+    from teledelay.plants.mujoco import check_slave_arm, slave_mjcf
 
     for l1 in (0.2, 0.05, 3.0):
         bound = 6e-9 / l1 ** 2

@@ -26,6 +26,7 @@ import numpy as np
 
 from .._jit import kernel
 from ..keys import Key
+from ..models.environment import along_normal
 from ..signals import Layout, SignalLayout, task_axes
 from . import gains
 from .base import ControllerHalf, ControllerSpec, put, register_half
@@ -141,7 +142,7 @@ def local_for(setup, arm, ext_sign, adapt):
 AdaptiveMasterParams = namedtuple("AdaptiveMasterParams", ["local", "design", "filter_alpha",
                                                            "rx", "tx", "log", "logged",
                                                            "use_stamps", "forward_steps",
-                                                           "contact", "forgetting"])
+                                                           "contact", "forgetting", "normal"])
 AdaptiveMasterState = namedtuple(
     "AdaptiveMasterState",
     ["local", "env", "window", "chi_m", "chi_pred", "fe_hat", "fh_target", "xdd", "A", "b",
@@ -229,14 +230,40 @@ def _estimate_moved(p, s):
 
 
 @kernel
+def _along_normal_block(p, th, block):
+    """``n^T T n`` of the ``l x l`` block of ``Theta_e`` (row-major ``l x 2l`` in ``th``)
+    from column ``block``: the stiffness (``block = 0``) or the damping (``l``) that the
+    estimate has along the wall's normal."""
+    n = p.normal
+    L = n.shape[0]
+    acc = 0.0
+    for c in range(L):
+        for j in range(L):
+            if n[c] != 0.0 and n[j] != 0.0:  # exact for an axis normal
+                acc += n[c] * th[2 * L * c + block + j] * n[j]
+    return acc
+
+
+@kernel
 def _contact_choice(p, s, x, xd):
     """The map's environment at the slave state ``(x, xd)``: the wall where the estimate
     has it in contact, free space elsewhere (into ``s.th_env``, ``s.offset``)."""
     L = s.offset.shape[0]
+    N = 2 * L
+    n = p.normal
     inside = contact_force(s.wall, x, xd) > 0.0
-    s.th_env[0] = used_stiffness(s.wall) if inside else 0.0
-    s.th_env[xd_index(L, 0)] = used_damping(s.wall) if inside else 0.0  # Theta_e[0, l]
-    s.offset[0] = s.wall.theta[2] if inside else 0.0
+    k = used_stiffness(s.wall) if inside else 0.0
+    b = used_damping(s.wall) if inside else 0.0
+    offset = s.wall.theta[2] if inside else 0.0
+    # Theta_e = [k n n^T, b n n^T] (row-major l x 2l), the force offset along n
+    for c in range(L):
+        if n[c] == 0.0:  # rows of the other axes stay zero (as made)
+            continue
+        for j in range(L):
+            if n[j] != 0.0:
+                s.th_env[N * c + j] = k * n[c] * n[j]
+                s.th_env[N * c + xd_index(L, j)] = b * n[c] * n[j]
+        s.offset[c] = offset * n[c]
     return inside
 
 
@@ -258,7 +285,7 @@ def _reroll_window(p, s, chi_s):
     held = queue_length(w)
     for off in range(held):
         pos = window_slot(w, off)
-        _contact_choice(p, s, x[0], x[xd_index(L, 0)])
+        _contact_choice(p, s, along_normal(p, x, 0), along_normal(p, x, xd_index(L, 0)))
         _environment_model_map(p, s.inputs[pos], s.th_env, s.offset, w.A[pos], w.b[pos])
         for i in range(N):
             acc = w.b[pos, i]
@@ -314,10 +341,10 @@ def adaptive_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
     if rx_step > s.last_rx[0]:
         s.last_rx[0] = rx_step
         if p.contact:  # the affine wall, on contact samples only
-            f_normal = rx[p.rx.f_e]
+            f_normal = along_normal(p, rx, p.rx.f_e)
             if f_normal > 0.0:
-                contact_update(s.wall, chi_s[0], chi_s[xd_index(L, 0)], f_normal,
-                               p.forgetting)
+                contact_update(s.wall, along_normal(p, chi_s, 0),
+                               along_normal(p, chi_s, xd_index(L, 0)), f_normal, p.forgetting)
                 if _estimate_moved(p, s):
                     s.stale[0] = 1
         else:
@@ -335,8 +362,11 @@ def adaptive_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
         # f_e_hat = k (x - x_c) + b xd on the predicted state when it is in contact,
         # else nothing; the newest map carries the same choice (Theta_e, offset)
         th = s.th_env
-        x, xd = s.chi_pred[0], s.chi_pred[xd_index(L, 0)]
-        s.fe_hat[0] = contact_force(s.wall, x, xd)
+        x = along_normal(p, s.chi_pred, 0)
+        xd = along_normal(p, s.chi_pred, xd_index(L, 0))
+        f = contact_force(s.wall, x, xd)
+        for i in range(L):
+            s.fe_hat[i] = f * p.normal[i]
         _contact_choice(p, s, x, xd)
         if s.fade[0] > 0:  # a re-roll's jump, faded out of the master law (section 4)
             r = s.fade[0] / s.fade[1]
@@ -366,9 +396,9 @@ def adaptive_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
         log[p.log.be_hat] = s.wall.theta[1]
         log[p.log.xc_hat] = contact_point(s.wall)
         log[p.log.predictor_rebuilds] = s.rebuilds[0]
-    else:
-        log[p.log.ke_hat] = th[0]                  # k_e along x: Theta_e[0, 0]
-        log[p.log.be_hat] = th[xd_index(L, 0)]     # b_e along x: Theta_e[0, l]
+    else:  # k_e and b_e along the normal: n^T Theta_e n of the two blocks
+        log[p.log.ke_hat] = _along_normal_block(p, th, 0)
+        log[p.log.be_hat] = _along_normal_block(p, th, L)
     if p.logged:
         put(log, p.log.theta_m, s.local.est.theta)
 
@@ -407,7 +437,8 @@ def build_master_half(setup):
                                   int(signals["theta_m"] > 0),
                                   int(use_stamps), int(setup.forward_delay_steps),
                                   int(estimator == "contact"),
-                                  float(g.get("environment_forgetting", 1.0)))
+                                  float(g.get("environment_forgetting", 1.0)),
+                                  np.array(setup.environment.normal, dtype=np.float64))
     z = np.zeros
     # the maps' inputs for a re-roll of the window: the contact estimator's only (before
     # the run they are the rest maps' chi_m = 0)

@@ -18,7 +18,7 @@ from collections import namedtuple
 import numpy as np
 
 from .._jit import kernel
-from ..models.environment import wall_force
+from ..models.environment import along_normal, contact_force, wall_force
 from ..signals import SignalLayout
 from .adaptive import (BACKWARD, FORWARD, SHARED_KEYS, build_slave_half, design_for,
                        filter_coefficient, local_for, master_command, predicted_signals)
@@ -55,30 +55,28 @@ def _predict_known(p, s, k, chi_s_received):
         x  <- x + Phi_12 xd + (Gamma R^-1)_1 f
         xd <- Phi_22 xd + (Gamma R^-1)_2 f
 
-    with the wall acting on the first axis only. The axes are independent chains, each
-    rolled in turn.
+    the axes coupled only by the wall's force, ``f_e = f(n . x, n . xd) n`` along its
+    normal ``n`` (for the paper's x wall the other axes never see it). The prediction
+    is rolled in ``s.chi_pred``.
     """
     dsn = p.design
+    env = p.environment
     hist = s.history
     d = hist.shape[0]
     L = dsn.Gamma_Rinv.shape[1]
-    for a in range(L):
-        pos = chi_s_received[a]
-        v = xd_index(L, a)  # the chi coordinate of xd_a
-        vel = chi_s_received[v]
-        p12 = dsn.Phi[a, v]
-        p22 = dsn.Phi[v, v]
-        g1 = dsn.Gamma_Rinv[a, a]
-        g2 = dsn.Gamma_Rinv[v, a]
-        ks = dsn.Theta_s[a, a]
-        bs = dsn.Theta_s[a, v]
-        for i in range(k - d, k):
-            row = i % d
-            fe = wall_force(p.environment, pos, vel) if a == 0 else 0.0      # wall along x
-            f = ks * (hist[row, a] - pos) + bs * (hist[row, v] - vel) - fe  # (17), (16)
-            pos, vel = pos + p12 * vel + g1 * f, p22 * vel + g2 * f
-        s.chi_pred[a] = pos
-        s.chi_pred[v] = vel
+    x = s.chi_pred
+    for j in range(2 * L):
+        x[j] = chi_s_received[j]
+    for i in range(k - d, k):
+        row = i % d
+        fe = wall_force(env, along_normal(env, x, 0), along_normal(env, x, xd_index(L, 0)))
+        for a in range(L):
+            v = xd_index(L, a)  # the chi coordinate of xd_a
+            pos, vel = x[a], x[v]
+            f = (dsn.Theta_s[a, a] * (hist[row, a] - pos) + dsn.Theta_s[a, v] * (hist[row, v] - vel)
+                 - fe * env.normal[a])                                         # (17), (16)
+            x[a] = pos + dsn.Phi[a, v] * vel + dsn.Gamma_Rinv[a, a] * f
+            x[v] = dsn.Phi[v, v] * vel + dsn.Gamma_Rinv[v, a] * f
 
 
 @kernel
@@ -88,7 +86,8 @@ def known_model_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
     N = 2 * L
     end_effector_state(p.local, s.local, q, qd, s.chi_m)
     _predict_known(p, s, k, rx[p.rx.chi_s:p.rx.chi_s + N])        # (24)
-    s.fe_hat[0] = wall_force(p.environment, s.chi_pred[0], s.chi_pred[xd_index(L, 0)])
+    v = xd_index(L, 0)
+    contact_force(p.environment, s.chi_pred[:L], s.chi_pred[v:], s.fe_hat)  # along the normal
     master_command(p, s, q, qd, f_h, tau, force, log)            # (25), (13), (9)
     d = s.history.shape[0]
     for j in range(N):

@@ -28,7 +28,7 @@ import numpy as np
 
 from .._jit import kernel
 from ..keys import Key
-from ..models.environment import MODELS, make_environment, wall_force
+from ..models.environment import MODELS, contact_force, make_environment
 from ..signals import SignalLayout, task_axes
 from . import gains
 from .base import ControllerHalf, ControllerSpec, put, register_half
@@ -78,9 +78,7 @@ def model_step(p, model, chi_m, dt, f_e_out):
     receives the model's contact force at the start of the sample.
     """
     L = f_e_out.shape[0]
-    f_e_out[0] = wall_force(p.wall, model[0], model[xd_index(L, 0)])
-    for i in range(1, L):
-        f_e_out[i] = 0.0
+    contact_force(p.wall, model[:L], model[xd_index(L, 0):], f_e_out)  # along its normal
     for i in range(L):
         v = xd_index(L, i)
         f = (p.model_stiffness * (chi_m[i] - model[i])
@@ -147,7 +145,7 @@ def build(setup):
     mass = (np.full(l, g["model_mass"]) if g["model_mass"] > 0
             else end_effector_mass(setup.slave))
     wall = make_environment(MODELS[setup.environment.model], g["model_wall_x"], g["model_ke"],
-                            g["model_be"])
+                            g["model_be"], setup.environment.normal)
     params = SmithMasterParams(display, float(g["slave_stiffness"]), float(g["slave_damping"]),
                                mass, float(g["model_damping"]), wall, int(bool(g["correction"])))
     d = setup.forward_delay_steps + setup.backward_delay_steps

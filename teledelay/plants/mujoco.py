@@ -150,11 +150,12 @@ from ..devices.base import Device, DeviceLimits, DeviceState
 from ..models.arms import Chain, arm_hand, copy_arm, joint_positions, make_two_link
 from ..models.chain import PRISMATIC
 from ..models.environment import MODELS as ENVIRONMENT_MODELS
+from ..models.environment import unit_normal
 from .base import register_engine, register_plant
 
 __all__ = ["MujocoSlaveArm", "MujocoArm", "MujocoURDFArm", "MujocoSlave", "MujocoPlant",
            "MujocoTwoLink", "slave_mjcf", "chain_mjcf", "wall_geom", "wall_solref",
-           "rendered_wall", "unit_normal", "mujoco_device", "mujoco_plant", "mujoco_two_link",
+           "rendered_wall", "mujoco_device", "mujoco_plant", "mujoco_two_link",
            "make_mujoco_plant", "check_urdf_slave", "check_slave_arm", "require_mujoco",
            "to_absolute", "to_relative", "IMPEDANCE", "TIP_RADIUS", "INTEGRATOR", "INTEGRATORS",
            "ROD_AXIAL_INERTIA", "MJ_MINVAL"]
@@ -218,26 +219,6 @@ def check_slave_arm(m1, m2, l1, l2, where="slave"):
                 f"{l:g} m needs at least {lightest:.3g} kg (its two moments of inertia "
                 f"m l^2/12 = {moment:.3g} kg m^2 must add up to its axial one, "
                 f"{ROD_AXIAL_INERTIA:g})")
-
-
-def unit_normal(normal, l):
-    """The wall's unit normal in a task of ``l`` coordinates as a float array (l,); None
-    gives the first task axis (the built-in wall's). Raises ValueError, naming
-    ``normal``, unless it has ``l`` finite components of norm 1 (to 1e-9)."""
-    if normal is None:
-        out = np.zeros(l)
-        out[0] = 1.0
-        return out
-    try:
-        n = np.array(normal, dtype=np.float64).ravel()
-    except (TypeError, ValueError):
-        raise ValueError(f"normal: expected {l} numbers, got {normal!r}") from None
-    if n.shape != (l,) or not np.all(np.isfinite(n)):
-        raise ValueError(f"normal: expected {l} finite numbers (the task's), got {normal!r}")
-    norm = float(np.sqrt(np.dot(n, n)))
-    if abs(norm - 1.0) > 1e-9:
-        raise ValueError(f"normal: must be a unit vector, got {n.tolist()} (norm {norm:g})")
-    return n / norm
 
 
 # --------------------------------------------------------------------------- MJCF

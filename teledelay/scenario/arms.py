@@ -29,6 +29,7 @@ import numpy as np
 from ..extras import install_hint
 from ..keys import ScenarioError
 from ..models.arm import inverse_kinematics
+from ..models.environment import unit_normal
 from .schema import TWO_LINK_START, WORKSPACE_MARGIN
 
 __all__ = ["resolve_arms", "urdf_arm", "task_dimension", "check_reach"]
@@ -164,6 +165,11 @@ def resolve_arms(sc, folder=None):
         if len(op[key]) != l:
             raise ScenarioError(f"operator.{key}: expected {l} numbers for a task of {l} "
                                 f"coordinates, got {op[key]}")
+    try:  # the one key of the environment that depends on another (the task's size)
+        sc["environment"]["normal"] = [float(v) for v in
+                                       unit_normal(sc["environment"]["normal"], l)]
+    except ValueError as exc:
+        raise ScenarioError(f"environment.normal: {exc}") from None
     for i, row in enumerate(op["waypoints"]):
         if len(row) != 1 + l:
             raise ScenarioError(f"operator.waypoints[{i}]: expected rows [t, {', '.join('xyz'[:l])}]"

@@ -139,7 +139,12 @@ SECTIONS = {
     "environment": (
         Key("model", "str", "wall", "\"wall\": unilateral spring-damper; \"free\": no contact",
             choices=ENVIRONMENT_MODELS),
-        Key("wall_x", "float", 0.14, "wall position, m from the slave's start pose along x"),
+        Key("wall_x", "float", 0.14, "wall position, m from the slave's start pose along the "
+            "normal"),
+        Key("normal", "vector", None, "the wall's unit normal in the task frame, pointing into "
+            "the wall (the direction the slave presses it, and of a positive contact force): "
+            "[0, 0, -1] is a table under the arm", length=(2, 3),
+            default_doc="the x axis, [1, 0] or [1, 0, 0]"),
         Key("ke", "float", 30.0, "wall stiffness, N/m", **_NON_NEGATIVE),
         Key("be", "float", 1.0, "wall damping, N s/m", **_NON_NEGATIVE),
     ),
