@@ -70,7 +70,7 @@ def build(setup):
                         signals.offsets("ExampleLog"))
         halves.append(ControllerHalf(side, params, State(ls, np.zeros(2 * l), np.zeros(l)),
                                      sends=sends, receives=receives, n=arm.n, l=l,
-                                     signals=signals))
+                                     signals=signals, local=ls))
     return tuple(halves)
 
 

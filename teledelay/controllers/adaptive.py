@@ -34,7 +34,7 @@ from .fictitious import (LOCAL_LAWS, make_design, master_force, master_impedance
                          slave_impedance_acceleration, slave_model_matrix, slave_pd_force)
 from .local import (ACCELERATION_SOURCES, end_effector_state, local_adapt, local_torque,
                     make_local, limit_force, xd_index)
-from .predictor import (make_queue, make_window, queue_fill, queue_length, queue_pop_to,
+from .predictor import (dropped_maps, make_queue, make_window, queue_fill, queue_length, queue_pop_to,
                         queue_push, window_apply, window_fill, window_newest, window_recompose,
                         window_slide, window_slot)
 from .contact_estimator import (ESTIMATORS, FORCE_SCALE, contact_force, contact_point,
@@ -451,7 +451,8 @@ def build_master_half(setup):
                                 np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64),
                                 z(2 * l), z(2 * l), z(2 * l), np.zeros(2, dtype=np.int64))
     return ControllerHalf("master", params, state, sends=FORWARD(l), receives=BACKWARD(l),
-                          n=arm.n, l=l, signals=signals)
+                          n=arm.n, l=l, signals=signals, local=ls,
+                          diagnostics={"predictor_dropped_maps": lambda: dropped_maps(window)})
 
 
 # --------------------------------------------------------------------------- slave half
@@ -493,7 +494,7 @@ def build_slave_half(setup, adapt=True):
                                   int(signals["theta_s"] > 0))
     state = ImpedanceSlaveState(ls, np.zeros(2 * l), np.zeros(l))
     return ControllerHalf("slave", params, state, sends=BACKWARD(l), receives=FORWARD(l),
-                          n=arm.n, l=l, signals=signals)
+                          n=arm.n, l=l, signals=signals, local=ls)
 
 
 def build(setup):

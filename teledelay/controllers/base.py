@@ -111,10 +111,19 @@ class ControllerHalf:
         Their column names in the trace, in ``log`` order.
     n, l : int
         Joints of its arm, coordinates of the task.
+    local : LocalState or None
+        The state of the local controller the half drives its arm through
+        (:mod:`teledelay.controllers.local`, inside ``state``): its count of samples the
+        device limit saturated, the torque its local law adapts on
+        (:meth:`torque_applied`), its robot-parameter estimate (:meth:`robot_parameters`).
+    diagnostics : mapping of str to callable, optional
+        Counters the half declares beyond the local controller's, each read by calling
+        it with no argument (an int): the adaptive master's ``predictor_dropped_maps``.
+        :meth:`diagnostics` gives them all.
     """
 
     def __init__(self, side, params, state, sends, receives, n, l, signals=(),
-                 rest_packet=None):
+                 rest_packet=None, local=None, diagnostics=None):
         if type(state) not in _KERNELS:
             raise TypeError(f"no step kernel registered for {type(state).__name__}")
         self.side = side
@@ -134,6 +143,8 @@ class ControllerHalf:
         if self.rest_packet.shape != (self.tx_width,):
             raise ValueError(f"rest packet of {self.rest_packet.shape} for a packet of "
                              f"{self.tx_width} ({self.sends!r})")
+        self.local = local
+        self._diagnostics = dict(diagnostics or {})
         self.k = 0
         self._kernel = _KERNELS[type(state)]
         self._meas = make_meas(self.n, self.l)
@@ -142,24 +153,39 @@ class ControllerHalf:
         self._tx = np.zeros(self.tx_width)
         self._log = np.zeros(max(self.log.width, 1))
 
+    def diagnostics(self):
+        """The half's counters so far, ``{name: int}``: ``saturated_samples`` (samples whose
+        commanded end-effector force the arm's ``max_force`` limited; 0 without a limit)
+        and those the half declared (``diagnostics=``)."""
+        out = {"saturated_samples": 0 if self.local is None else int(self.local.saturated[0])}
+        out.update({name: int(read()) for name, read in self._diagnostics.items()})
+        return out
+
     @property
     def saturated_samples(self):
-        """How many samples so far had their commanded end-effector force limited by the
-        arm's ``max_force`` (0 without a limit)."""
-        local = getattr(self.state, "local", None)
-        saturated = getattr(local, "saturated", None)
-        return 0 if saturated is None else int(saturated[0])
+        """``diagnostics()["saturated_samples"]``."""
+        return self.diagnostics()["saturated_samples"]
 
     @property
     def dropped_predictor_maps(self):
         """How many maps the stamped predictor queue dropped because no newer packet came
         for longer than its capacity (``controller.use_stamps``; 0 for the fixed window
-        and for controllers without a predictor): the prediction then starts later than
+        and for halves without a predictor): the prediction then starts later than
         the held packet's stamp."""
-        from .predictor import AffineWindow, dropped_maps
+        return self.diagnostics().get("predictor_dropped_maps", 0)
 
-        window = getattr(self.state, "window", None)
-        return dropped_maps(window) if isinstance(window, AffineWindow) else 0
+    def torque_applied(self, tau):
+        """Tell the half that ``tau`` was applied this sample instead of its command (a
+        station's watchdog holding the arm): its local law adapts on the torque the arm
+        got (the regressor's ``y = tau + ...`` of the next sample)."""
+        if self.local is not None:
+            self.local.prev_tau[:] = tau
+
+    def robot_parameters(self):
+        """The half's current estimate of its arm's parameters (the controller's model,
+        adapted or fixed), or None without a local controller: what a station's gravity
+        hold uses. The array is the half's own, updated in place."""
+        return None if self.local is None else self.local.est.theta
 
     def decode(self, packet):
         """A packet this half sent or received, as ``{field: array}``.

@@ -125,7 +125,7 @@ def build(setup):
     z = np.zeros
     state = KnownModelMasterState(ls, z(2 * l), z((d, 2 * l)), z(2 * l), z(l), z(l), z(l), z(l))
     master = ControllerHalf("master", params, state, sends=FORWARD(l), receives=BACKWARD(l),
-                            n=arm.n, l=l, signals=master_signals(l))
+                            n=arm.n, l=l, signals=master_signals(l), local=ls)
     return master, build_slave_half(setup, adapt=False)
 
 

@@ -191,7 +191,7 @@ def _half(side, setup, arm, sign):
                            np.zeros(l))
     rest = np.array(arm.q0) if joint else np.zeros(l)
     return ControllerHalf(side, params, state, sends=sends, receives=receives, n=n, l=l,
-                          rest_packet=rest)
+                          rest_packet=rest, local=ls)
 
 
 def build(setup):

@@ -125,10 +125,12 @@ def build(setup):
     sp, sls = make_params(setup, "slave", FORWARD(l), BACKWARD(l))
     master = ControllerHalf("master", mp,
                             PositionForceMasterState(mls, np.zeros(2 * l), np.zeros(l)),
-                            sends=FORWARD(l), receives=BACKWARD(l), n=setup.master.n, l=l)
+                            sends=FORWARD(l), receives=BACKWARD(l), n=setup.master.n, l=l,
+                            local=mls)
     slave = ControllerHalf("slave", sp,
                            PositionForceSlaveState(sls, np.zeros(2 * l), np.zeros(l)),
-                           sends=BACKWARD(l), receives=FORWARD(l), n=setup.slave.n, l=l)
+                           sends=BACKWARD(l), receives=FORWARD(l), n=setup.slave.n, l=l,
+                           local=sls)
     return master, slave
 
 

@@ -92,7 +92,8 @@ def _half(setup, side):
                             float(g["master_damping"]) if side == "master" else 0.0,
                             1.0 if side == "master" else -1.0, rx, tx)
     state = CouplingState(ls, np.zeros(2 * l), np.zeros(l))
-    return ControllerHalf(side, params, state, sends=sends, receives=receives, n=arm.n, l=l)
+    return ControllerHalf(side, params, state, sends=sends, receives=receives, n=arm.n, l=l,
+                          local=ls)
 
 
 def build(setup):

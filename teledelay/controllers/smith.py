@@ -152,10 +152,11 @@ def build(setup):
     state = SmithMasterState(mls, np.zeros(2 * l), np.zeros(l), np.zeros(2 * l),
                              np.zeros((d, l)), np.zeros(l))
     master = ControllerHalf("master", params, state, sends=FORWARD(l), receives=BACKWARD(l),
-                            n=setup.master.n, l=l, signals=master_signals(l))
+                            n=setup.master.n, l=l, signals=master_signals(l), local=mls)
     sp, sls = make_params(setup, "slave", FORWARD(l), BACKWARD(l))
     slave = ControllerHalf("slave", sp, PositionForceSlaveState(sls, np.zeros(2 * l), np.zeros(l)),
-                           sends=BACKWARD(l), receives=FORWARD(l), n=setup.slave.n, l=l)
+                           sends=BACKWARD(l), receives=FORWARD(l), n=setup.slave.n, l=l,
+                           local=sls)
     return master, slave
 
 

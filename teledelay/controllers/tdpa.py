@@ -134,10 +134,10 @@ def build(setup):
     master = ControllerHalf("master", mp, TDPAMasterState(mls, np.zeros(2 * l), np.zeros(l),
                                                           np.zeros(3)),
                             sends=FORWARD(l), receives=BACKWARD(l), n=setup.master.n, l=l,
-                            signals=port_signals("master"))
+                            signals=port_signals("master"), local=mls)
     slave = ControllerHalf("slave", sp, TDPASlaveState(sls, np.zeros(2 * l), np.zeros(3)),
                            sends=BACKWARD(l), receives=FORWARD(l), n=setup.slave.n, l=l,
-                           signals=port_signals("slave"))
+                           signals=port_signals("slave"), local=sls)
     return master, slave
 
 

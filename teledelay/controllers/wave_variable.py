@@ -173,11 +173,11 @@ def build(setup):
         if side == "master":
             halves.append(ControllerHalf("master", params, WaveMasterState(
                 ls, np.zeros(2 * l), np.zeros(l)), sends=FORWARD(l), receives=BACKWARD(l),
-                n=arm.n, l=l, signals=master_signals(l)))
+                n=arm.n, l=l, signals=master_signals(l), local=ls))
         else:
             halves.append(ControllerHalf("slave", params, WaveSlaveState(
                 ls, np.zeros(2 * l), np.zeros(l), np.zeros(l)), sends=BACKWARD(l),
-                receives=FORWARD(l), n=arm.n, l=l, signals=slave_signals(l)))
+                receives=FORWARD(l), n=arm.n, l=l, signals=slave_signals(l), local=ls))
     return tuple(halves)
 
 

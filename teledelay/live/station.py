@@ -86,20 +86,6 @@ def side_columns(trace_layout, side):
     return {g: list(cols[trace_layout.group(g)]) for g in _GROUPS[side]}
 
 
-def _find_local(state):
-    """The local controller state (``LocalState``) inside a half's state, or None."""
-    from ..controllers.local import LocalState
-
-    todo = [state]
-    while todo:
-        s = todo.pop()
-        if isinstance(s, LocalState):
-            return s
-        if isinstance(s, tuple) and hasattr(s, "_fields"):
-            todo.extend(v for v in s if isinstance(v, tuple) and hasattr(v, "_fields"))
-    return None
-
-
 class StopFlag:
     """A flag set by SIGINT / SIGTERM, checked once per sample."""
 
@@ -180,9 +166,9 @@ class Station:
         # gravity hold: the controller's own arm model, the half's current parameters
         from ..controllers.local import make_kinematics
 
-        self.local = _find_local(self.half.state)
         self.grav_params, self.grav_state = make_kinematics(self.arm, self.dt)
-        self.theta_g = (self.local.est.theta if self.local is not None
+        estimate = self.half.robot_parameters()
+        self.theta_g = (estimate if estimate is not None
                         else np.array(self.arm.theta_model, dtype=np.float64))
         self.chi = np.zeros(2 * loop.setup.l)
         self.zero_force = np.zeros(loop.setup.l)
@@ -399,8 +385,7 @@ class Station:
             if tripped:
                 self.tripped_samples += 1
                 tau[:] = self._gravity(q, qd)
-                if self.local is not None:  # the local law adapts on what was applied
-                    self.local.prev_tau[:] = tau
+                self.half.torque_applied(tau)  # its local law adapts on what was applied
                 f_out = None
             else:
                 tau[:] = cmd.tau
