@@ -99,3 +99,43 @@ def test_panda_table_is_stable_and_the_slave_stops_at_the_table(controller):
     # every scheme but wave-variable has settled (its slave, as on panda-wall, still
     # moves by a few millimetres after 20 s)
     assert m["settled"] == (controller != "wave-variable")
+
+
+def test_the_fixed_masters_coupled_rollout_is_its_per_axis_one_for_an_axis_normal():
+    """fixed rolls its known contact law per axis when the normal is a task axis, and all
+    axes together otherwise: on an axis normal the two give the same prediction."""
+    over = {"environment.normal": [0.0, -1.0], "environment.wall_x": 0.02,
+            "operator.target": [0.0, -0.1]}
+    per_axis, slave = teledelay.controller_halves("paper-fig3", controller="fixed",
+                                                  overrides=over)
+    coupled, _ = teledelay.controller_halves("paper-fig3", controller="fixed", overrides=over)
+    assert per_axis.params.wall_axis == 1 and per_axis.params.wall_sign == -1.0
+    coupled.params = coupled.params._replace(wall_axis=-1, wall_sign=0.0)
+    rng = np.random.default_rng(11)
+    q0 = teledelay.TwoLinkArm().inverse_kinematics([-0.1, 0.25 - 0.05])  # master: in it
+    packet = slave.rest_packet.copy()
+    pressed = 0
+    for k in range(300):
+        packet[:4] = [0.0, -0.01 - 0.0002 * k, 0.0, -0.05]  # the slave, moving into the wall
+        meas = teledelay.Measurements(q0 + 0.01 * rng.standard_normal(2), np.zeros(2),
+                                      np.zeros(2), np.zeros(2), packet, k - 1)
+        a, b = per_axis.step(meas), coupled.step(meas)
+        np.testing.assert_allclose(a.force, b.force, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(a.signals, b.signals, rtol=1e-12, atol=1e-15)
+        pressed += per_axis.log.decode(a.signals)["fe_hat"][1] < 0.0
+    assert pressed > 100  # the predicted slave was in the wall
+
+
+def test_a_slanted_wall_pushes_along_its_normal_in_a_run():
+    n = [0.6, -0.8]
+    over = {"environment.normal": n, "environment.wall_x": 0.05,
+            "operator.target": [0.12, -0.16], "simulation.duration": 10.0}
+    for controller in ("adaptive", "fixed"):
+        res = teledelay.simulate("paper-fig3", controller=controller, overrides=over)
+        tr, m = res.trace, res.metrics
+        assert res.stable and m["first_contact_time"] is not None, controller
+        touching = (tr["fex"] != 0.0) | (tr["fey"] != 0.0)
+        # f_e is parallel to n on every sample (the wall is frictionless)
+        np.testing.assert_allclose(tr["fex"][touching] * n[1], tr["fey"][touching] * n[0],
+                                   atol=1e-12)
+        assert m["steady_fe_normal"] > 0.1 and m["steady_penetration"] > 0.0

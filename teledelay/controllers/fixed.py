@@ -31,7 +31,8 @@ KEYS = SHARED_KEYS
 
 KnownModelMasterParams = namedtuple("KnownModelMasterParams", ["local", "design", "environment",
                                                                "filter_alpha", "rx", "tx",
-                                                               "log"])
+                                                               "log", "wall_axis",
+                                                               "wall_sign"])
 KnownModelMasterState = namedtuple("KnownModelMasterState",
                                    ["local", "chi_m", "history", "chi_pred", "fe_hat",
                                     "fh_target", "xdd", "v"])
@@ -55,10 +56,55 @@ def _predict_known(p, s, k, chi_s_received):
         x  <- x + Phi_12 xd + (Gamma R^-1)_1 f
         xd <- Phi_22 xd + (Gamma R^-1)_2 f
 
-    the axes coupled only by the wall's force, ``f_e = f(n . x, n . xd) n`` along its
-    normal ``n`` (for the paper's x wall the other axes never see it). The prediction
-    is rolled in ``s.chi_pred``.
+    the axes coupled only by the wall's force ``f_e = f(n . x, n . xd) n`` along its
+    normal ``n``. When ``n`` is a task axis (the paper's x wall, a table's -z) the other
+    axes never see the wall and each axis is rolled in turn, in registers
+    (:func:`_roll_axis`); another normal rolls the axes together (:func:`_roll_coupled`).
+    The prediction is written to ``s.chi_pred``.
     """
+    if p.wall_axis >= 0:
+        L = p.design.Gamma_Rinv.shape[1]
+        for a in range(L):
+            _roll_axis(p, s, k, chi_s_received, a)
+    else:
+        _roll_coupled(p, s, k, chi_s_received)
+
+
+@kernel
+def _roll_axis(p, s, k, chi_s_received, a):
+    """One axis of :func:`_predict_known`, the wall on it if it is the wall's normal
+    (``p.wall_axis``, with the normal's sign ``p.wall_sign``)."""
+    dsn = p.design
+    hist = s.history
+    d = hist.shape[0]
+    L = dsn.Gamma_Rinv.shape[1]
+    v = xd_index(L, a)  # the chi coordinate of xd_a
+    pos = chi_s_received[a]
+    vel = chi_s_received[v]
+    p12 = dsn.Phi[a, v]
+    p22 = dsn.Phi[v, v]
+    g1 = dsn.Gamma_Rinv[a, a]
+    g2 = dsn.Gamma_Rinv[v, a]
+    ks = dsn.Theta_s[a, a]
+    bs = dsn.Theta_s[a, v]
+    walled = a == p.wall_axis
+    for i in range(k - d, k):
+        row = i % d
+        fe = 0.0
+        if walled:  # f_e = f(n . x, n . xd) n, n = +-e_a
+            if p.wall_sign > 0.0:
+                fe = wall_force(p.environment, pos, vel)
+            else:
+                fe = -wall_force(p.environment, -pos, -vel)
+        f = ks * (hist[row, a] - pos) + bs * (hist[row, v] - vel) - fe      # (17), (16)
+        pos, vel = pos + p12 * vel + g1 * f, p22 * vel + g2 * f
+    s.chi_pred[a] = pos
+    s.chi_pred[v] = vel
+
+
+@kernel
+def _roll_coupled(p, s, k, chi_s_received):
+    """:func:`_predict_known` for a normal that is not a task axis: all axes each step."""
     dsn = p.design
     env = p.environment
     hist = s.history
@@ -71,12 +117,21 @@ def _predict_known(p, s, k, chi_s_received):
         row = i % d
         fe = wall_force(env, along_normal(env, x, 0), along_normal(env, x, xd_index(L, 0)))
         for a in range(L):
-            v = xd_index(L, a)  # the chi coordinate of xd_a
+            v = xd_index(L, a)
             pos, vel = x[a], x[v]
             f = (dsn.Theta_s[a, a] * (hist[row, a] - pos) + dsn.Theta_s[a, v] * (hist[row, v] - vel)
                  - fe * env.normal[a])                                         # (17), (16)
             x[a] = pos + dsn.Phi[a, v] * vel + dsn.Gamma_Rinv[a, a] * f
             x[v] = dsn.Phi[v, v] * vel + dsn.Gamma_Rinv[v, a] * f
+
+
+def wall_axis(normal):
+    """``(axis, sign)`` when the wall's ``normal`` is a task axis (``+-e_axis``), else
+    ``(-1, 0.0)``."""
+    nonzero = np.flatnonzero(np.asarray(normal) != 0.0)
+    if nonzero.size == 1:
+        return int(nonzero[0]), float(np.sign(normal[nonzero[0]]))
+    return -1, 0.0
 
 
 @kernel
@@ -121,7 +176,8 @@ def build(setup):
                                     filter_coefficient(g["force_filter"], setup.dt),
                                     BACKWARD(l).offsets("BackwardOffsets"),
                                     FORWARD(l).offsets("ForwardOffsets"),
-                                    master_signals(l).offsets("KnownModelMasterLog"))
+                                    master_signals(l).offsets("KnownModelMasterLog"),
+                                    *wall_axis(setup.environment.normal))
     z = np.zeros
     state = KnownModelMasterState(ls, z(2 * l), z((d, 2 * l)), z(2 * l), z(l), z(l), z(l), z(l))
     master = ControllerHalf("master", params, state, sends=FORWARD(l), receives=BACKWARD(l),
