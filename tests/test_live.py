@@ -136,6 +136,9 @@ def test_live_loopback_paper_fig3_is_complete_and_matches_the_simulation(tmp_pat
     # motion of 0.14 m and a contact force of about 0.3 N.
     assert math.isfinite(vs["rms_xs"]) and vs["rms_xs"] < 1e-3
     assert math.isfinite(vs["rms_fex"]) and vs["rms_fex"] < 0.05
+    # the vectors bound their x components
+    assert vs["rms_xs"] <= vs["rms_slave_position"] < 1e-3
+    assert vs["rms_fex"] <= vs["rms_contact_force"] < 0.05
     with open(out / "trace.csv") as fh:
         header = fh.readline().strip().split(",")
     assert header == _run_columns("paper-fig3")

@@ -7,7 +7,10 @@ their traces are merged by sample index on the master's time base into the colum
 ``run``, and the folder gets what ``run`` writes (``trace.csv``, ``metrics.json`` by the
 program's metrics code, ``scenario.toml``, ``plot.png``) and ``loop.json``.
 ``vs_simulation`` compares the live trace with :func:`teledelay.simulate` of the same
-scenario, run here after the live run.
+scenario, run here after the live run: the RMS over the samples of the difference in
+``xs`` (m) and ``fex`` (N), and of the distance between the slave positions
+(``rms_slave_position``, m) and the contact forces (``rms_contact_force``, N) as vectors,
+which see a wall of any normal (a table's force is along z).
 
 SIGINT (Ctrl-C) or SIGTERM stops both stations after their sample in progress; what
 they recorded is merged and written, and the exit status is 130. A station that does
@@ -199,10 +202,15 @@ def _run_live(args, scenario, out, watchdog, sync_timeout, stream, stop):
         sim = simulate(scenario)
     n = min(trace["t"].size, sim.trace["t"].size)
 
-    def rms(c):
+    def rms(*columns):
+        """RMS over the samples of the distance between live and simulated, over these
+        columns (one: a coordinate; the task's axes: a vector)."""
         if n == 0:
             return None
-        return float(np.sqrt(np.mean((trace[c][:n] - sim.trace[c][:n]) ** 2)))
+        sq = sum((trace[c][:n] - sim.trace[c][:n]) ** 2 for c in columns)
+        return float(np.sqrt(np.mean(sq)))
+
+    axes = "xyz" if "zs" in trace else "xy"
 
     m, s = parts["master"], parts["slave"]
     report = {
@@ -212,7 +220,11 @@ def _run_live(args, scenario, out, watchdog, sync_timeout, stream, stop):
         "backward": _direction(s["send"], m["receive"]),
         "clock_offset": s["clock_offset"],
         "watchdog_trips": int(m["watchdog_trips"] + s["watchdog_trips"]),
-        "vs_simulation": {"rms_xs": rms("xs"), "rms_fex": rms("fex"), "samples": int(n)},
+        "vs_simulation": {"rms_xs": rms("xs"), "rms_fex": rms("fex"),
+                          # the vectors, whatever the wall's normal (a table: f_e along z)
+                          "rms_slave_position": rms(*(f"{c}s" for c in axes)),
+                          "rms_contact_force": rms(*(f"fe{c}" for c in axes)),
+                          "samples": int(n)},
         "watchdog_trips_master": int(m["watchdog_trips"]),
         "watchdog_trips_slave": int(s["watchdog_trips"]),
         "watchdog": m["watchdog"],
@@ -275,4 +287,5 @@ def _summary(report, stream):
     fmt = (lambda v: "n/a" if v is None else f"{v:.3g}")
     stream.write(f"clock offset {report['clock_offset'] * 1e6:.1f} us, watchdog trips "
                  f"{report['watchdog_trips']}, vs simulation rms_xs {fmt(vs['rms_xs'])} m, "
-                 f"rms_fex {fmt(vs['rms_fex'])} N\n")
+                 f"rms_fex {fmt(vs['rms_fex'])} N (vectors: "
+                 f"{fmt(vs['rms_slave_position'])} m, {fmt(vs['rms_contact_force'])} N)\n")
