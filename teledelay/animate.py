@@ -374,9 +374,16 @@ class _Figure:
         self.ref = np.zeros((len(index), 3))
         self.ref[:, :l] = np.array(refs)
         env = scenario["environment"]
-        # the wall as the plane x = const; a wall of another normal is not drawn
-        x_wall = env["model"] == "wall" and (env.get("normal") or [1.0])[0] == 1.0
-        self.wall = (arms["s"].x0[0] + env["wall_x"]) if x_wall else None
+        # the wall, when its normal is a task axis: the plane (line) where that coordinate
+        # is ``value``; a wall of another normal is not drawn
+        self.wall = None
+        if env["model"] == "wall":
+            normal = list(env.get("normal") or [1.0])
+            nonzero = [i for i, w in enumerate(normal) if w != 0.0]
+            if len(nonzero) == 1:
+                axis = nonzero[0]
+                self.wall = (axis, float(arms["s"].x0[axis])
+                             + math.copysign(1.0, normal[axis]) * env["wall_x"])
         self.forces = {s: np.column_stack([trace[f"f{'h' if s == 'm' else 'e'}{a}"]
                                            for a in "xyz"[:l]])[index] for s in SIDES}
         zoom = self.zoom = _zoom_axes([self.tips["m"], self.tips["s"], self.ref], l)
@@ -389,9 +396,9 @@ class _Figure:
             pts = [self.tips[s][:, zoom]]
             if s == "m":
                 pts.append(self.ref[:, zoom])
-            elif self.wall is not None and 0 in zoom:
+            elif self.wall is not None and self.wall[0] in zoom:
                 w = self.tips[s][:, zoom].copy()
-                w[:, zoom.index(0)] = self.wall
+                w[:, zoom.index(self.wall[0])] = self.wall[1]
                 pts.append(w)
             pts = np.vstack(pts)
             boxes[s] = (pts.min(axis=0), pts.max(axis=0))
@@ -427,9 +434,12 @@ class _Figure:
                 tip = self.tips[s]
                 ax.plot(tip[:, 0], tip[:, 1], tip[:, 2], color=COLORS["path"], lw=1)
                 if s == "s" and self.wall is not None:
-                    yy, zz = np.meshgrid([lo[1], hi[1]], [lo[2], hi[2]])
-                    ax.plot_surface(np.full_like(yy, self.wall), yy, zz, color="0.5",
-                                    alpha=0.25)
+                    axis, value = self.wall
+                    u, v = (i for i in range(3) if i != axis)
+                    uu, vv = np.meshgrid([lo[u], hi[u]], [lo[v], hi[v]])
+                    grid3 = [None] * 3
+                    grid3[axis], grid3[u], grid3[v] = np.full_like(uu, value), uu, vv
+                    ax.plot_surface(*grid3, color="0.5", alpha=0.25)
                 (line,) = ax.plot([], [], [], "o-", lw=3, ms=4, color=color, animated=True)
             else:
                 ax = fig.add_subplot(grid[0, col])
@@ -444,7 +454,9 @@ class _Figure:
                 tip = self.tips[s]
                 ax.plot(tip[:, 0], tip[:, 1], color=COLORS["path"], lw=1)
                 if s == "s" and self.wall is not None:
-                    ax.axvline(self.wall, color=COLORS["wall"], lw=2, alpha=0.6)
+                    axis, value = self.wall
+                    (ax.axvline if axis == 0 else ax.axhline)(value, color=COLORS["wall"],
+                                                              lw=2, alpha=0.6)
                 (line,) = ax.plot([], [], "o-", lw=3, ms=5, color=color, animated=True)
             ax.set_title(title, fontsize=10)
             self.lines[s] = line
@@ -465,9 +477,10 @@ class _Figure:
                          fontsize=9)
             zx.plot(self.tips[s][:, a], self.tips[s][:, b], color=COLORS["path"], lw=1,
                     label="tip path")
-            if s == "s" and self.wall is not None and 0 in zoom:
-                (zx.axvline if a == 0 else zx.axhline)(self.wall, color=COLORS["wall"], lw=2,
-                                                       alpha=0.6, label="wall")
+            if s == "s" and self.wall is not None and self.wall[0] in zoom:
+                axis, value = self.wall
+                (zx.axvline if a == axis else zx.axhline)(value, color=COLORS["wall"], lw=2,
+                                                          alpha=0.6, label="wall")
             (zline,) = zx.plot([], [], "o-", lw=3, ms=6, color=color, animated=True)
             push = COLORS["hand"] if s == "m" else COLORS["env"]
             arrow = zx.quiver([centre[0]], [centre[1]], [0.0], [0.0], angles="xy",

@@ -433,3 +433,32 @@ def test_an_mp4_is_piped_to_ffmpeg_and_renamed_when_done(tmp_path, capsys, paper
         assert code == 0 and "(30 frames at 100 per second)" in captured.out
         assert out.read_text().startswith("30 frames of ") and out.read_text().endswith("at 100")
     assert leftovers(tmp_path) == []
+
+
+def test_a_table_is_drawn_where_its_normal_puts_it(tmp_path):
+    """panda-table's wall, normal -z, 0.1 m under the slave's start tip: the plane
+    z = z0 - 0.1 in the slave's 3-D view, and its line in the x-z zoom."""
+    pytest.importorskip("pinocchio")
+    from teledelay.models.arm_setup import arm_setup
+    from teledelay.scenario import load_scenario, to_toml
+
+    sc = load_scenario("panda-table")
+    arm = arm_setup(sc["slave"], 1.0, sc["simulation"]["gravity"])
+    n = 300
+    q = arm.q0 + np.outer(np.linspace(0, 1, n), [0, 0.2, 0, 0.3, 0, -0.1, 0])
+    trace = {"t": np.arange(n) * 1e-3}
+    for side in "ms":
+        trace.update({f"q{side}{i + 1}": q[:, i] for i in range(7)})
+    for c in ("fhx", "fhy", "fhz", "fex", "fey", "fez"):
+        trace[c] = np.zeros(n)
+    fig = figure_of(write_folder(tmp_path / "run", to_toml(sc), trace))
+    try:
+        z_table = float(arm.x0[2]) - 0.1
+        assert fig.wall == (2, pytest.approx(z_table, abs=1e-12))
+        slave_zoom = fig.fig.axes[3]
+        levels = [ln.get_ydata()[0] for ln in slave_zoom.get_lines()
+                  if ln.get_label() == "wall"]
+        assert levels == [pytest.approx(z_table, abs=1e-12)]
+        fig.draw(1)
+    finally:
+        fig.close()
