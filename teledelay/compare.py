@@ -44,7 +44,10 @@ def compare(scenario, controllers, out_dir, overrides=None, workers=1, dpi=110):
     text = f"# teledelay compare: {title}\n\n" + metrics_table(columns, COMPARE_METRICS)
     atomic_write(out / "metrics.md", lambda fh: fh.write(text))
     buf = io.StringIO()
-    keys = [k for k, _, _ in COMPARE_METRICS]
+    # one column per metric name (a row of the table that shows the first of several
+    # names, the force along the wall's normal or its x component, gives each its column)
+    keys = [name for k, _, _ in COMPARE_METRICS for name in (k if isinstance(k, tuple) else (k,))]
+    keys = list(dict.fromkeys(keys))
     writer = csv.writer(buf)
     writer.writerow(["controller"] + keys)
     for r in results:

@@ -28,10 +28,12 @@ TABLE_METRICS = (
     ("max_penetration", "max wall penetration", "m"),
     ("steady_xm", "steady x_m", "m"),
     ("steady_xs", "steady x_s", "m"),
-    ("steady_fhx", "steady f_h", "N"),
-    ("steady_fmx", "steady f_m", "N"),
-    ("steady_fsx", "steady f_s", "N"),
-    ("steady_fex", "steady f_e", "N"),
+    ("steady_penetration", "steady wall penetration", "m"),
+    # the forces along the wall's normal (the x components without a wall)
+    (("steady_fh_normal", "steady_fhx"), "steady f_h along the wall normal", "N"),
+    (("steady_fm_normal", "steady_fmx"), "steady f_m along the wall normal", "N"),
+    (("steady_fs_normal", "steady_fsx"), "steady f_s along the wall normal", "N"),
+    (("steady_fe_normal", "steady_fex"), "steady f_e along the wall normal", "N"),
     ("steady_contact_force_mismatch", "steady mismatch of f_e and R f_m, relative", ""),
     ("steady_slave_force_mismatch", "steady mismatch of f_s and R f_h, relative", ""),
 )
@@ -47,13 +49,22 @@ def _fmt(v):
     return str(v)
 
 
+def _pick(metrics, key):
+    """The metric ``key``, or for a tuple of names the first one the run has."""
+    if isinstance(key, tuple):
+        return next((metrics[k] for k in key if k in metrics), None)
+    return metrics.get(key)
+
+
 def metrics_table(columns, metrics=TABLE_METRICS):
-    """Markdown table: one row per metric, one column per ``(title, metrics)``."""
+    """Markdown table: one row per metric, one column per ``(title, metrics)``; a row's key
+    may be a tuple of names, the first the run has shown (the forces along the wall's
+    normal, or their x components when there is no wall)."""
     head = "| metric | unit | " + " | ".join(title for title, _ in columns) + " |"
     rule = "|---|---|" + "---|" * len(columns)
     rows = [head, rule]
     for key, label, unit in metrics:
-        rows.append(f"| {label} | {unit} | " + " | ".join(_fmt(m.get(key)) for _, m in columns)
+        rows.append(f"| {label} | {unit} | " + " | ".join(_fmt(_pick(m, key)) for _, m in columns)
                     + " |")
     return "\n".join(rows) + "\n"
 

@@ -165,13 +165,16 @@ def _offsets_type(type_name, fields):
     process (a class made anew in each process is pickled by value, never equals the
     cached one, and the loop would be compiled again by every run).
     """
-    if not str(type_name).isidentifier() or _SEPARATOR in type_name:
+    # the class's name joins the fields with the separator: no part may start or end
+    # with "_", or the name would not split back into them
+    if (not str(type_name).isidentifier() or _SEPARATOR in type_name
+            or type_name.startswith("_") or type_name.endswith("_")):
         raise ValueError(f"offsets type name {type_name!r}: an identifier without "
-                         f"{_SEPARATOR!r}")
+                         f"{_SEPARATOR!r}, not starting or ending with '_'")
     for field in fields:
-        if _SEPARATOR in field or field.startswith("_"):
-            raise ValueError(f"layout field {field!r}: must not start with '_' or hold "
-                             f"{_SEPARATOR!r} to be handed to the kernels")
+        if _SEPARATOR in field or field.startswith("_") or field.endswith("_"):
+            raise ValueError(f"layout field {field!r}: must not start or end with '_' or "
+                             f"hold {_SEPARATOR!r} to be handed to the kernels")
     key = (type_name, tuple(fields))
     if key not in _OFFSET_TYPES:
         # ``Name__a__b``; a type of no fields is ``Name__``, so that every name has the

@@ -216,21 +216,24 @@ def test_a_urdf_slave_with_mujoco_is_the_engine_s_plant_and_device():
     np.testing.assert_array_equal(sim.slave_plant.amap, np.eye(7))
 
 
-def test_the_compiled_plant_is_the_device_driven_from_python():
+@pytest.mark.parametrize("scenario, normal", [("panda-wall", "x"), ("panda-table", "z")])
+def test_the_compiled_plant_is_the_device_driven_from_python(scenario, normal):
     """The schedule run as Python over the device and the compiled run agree. Each reads
     MuJoCo's contact force its own way (``mj_contactForce``, and the least-squares solve
     of ``qfrc_constraint``: 2e-16 N apart at a contact state), and the adaptive loop
     carries the difference: over these 1.5 s the traces were 8e-13 apart at most (in
     ``f_m``, of up to 50 N), 2e-14 N in ``f_e``, 1e-15 m in ``x_s``. The tolerances are
     the two-link test's, a thousand times above that."""
-    sc = _panda_wall(**{"simulation.duration": 1.5, "environment.wall_x": 0.02})
+    sc = load_scenario(scenario, overrides={"slave.engine": "mujoco", "simulation.duration": 1.5,
+                                            "environment.wall_x": 0.02})
     loop = build_loop(sc)
     n, status, trace, mlog, slog = run_devices(loop, SimulatedArm(loop, "master"),
                                                MujocoURDFArm.from_loop(loop))
     fast = Simulator(build_loop(sc)).advance().raw()
     columns = loop.trace_layout.columns
     assert n == fast.n == 1500 and status == fast.status == 0
-    assert trace[:, columns.index("fex")].max() > 0.05  # the wall was touched
+    touched = trace[:, columns.index("fex")] if normal == "x" else -trace[:, columns.index("fez")]
+    assert touched.max() > 0.05  # the wall was touched
     np.testing.assert_allclose(fast.trace, trace, rtol=1e-9, atol=1e-10)
     np.testing.assert_allclose(fast.master_log, mlog, rtol=1e-9, atol=1e-10)
 

@@ -211,3 +211,13 @@ def test_the_loop_cache_index_reads_in_a_process_that_built_nothing():
     run = subprocess.run([sys.executable, "-c", code, index], capture_output=True, text=True)
     assert run.returncode == 0, run.stderr.strip().splitlines()[-1:]
     assert int(run.stdout) >= 1
+
+
+def test_a_field_name_that_would_not_split_back_is_refused():
+    from teledelay.signals import named_offsets
+
+    for fields in ({"x_": 0, "y": 1}, {"_x": 0}, {"a__b": 0}):
+        with pytest.raises(ValueError, match="must not start or end with '_'"):
+            named_offsets("Log", fields)
+    with pytest.raises(ValueError, match="offsets type name 'Log_'"):
+        named_offsets("Log_", {"x": 0})

@@ -51,14 +51,36 @@ def test_a_bad_normal_is_refused_naming_the_key(value, match):
         teledelay.load_scenario("paper-fig3", overrides={"environment.normal": value})
 
 
-def test_a_bad_normal_exits_2_with_one_line(tmp_path, capsys):
-    from teledelay.cli import main
+@pytest.mark.parametrize("value", ["[0, 3]", "[1e308, 1e308]"])
+def test_a_bad_normal_exits_2_with_one_line(tmp_path, value):
+    """In a fresh process, so that a warning NumPy would print shows (as it did for an
+    overflowing length)."""
+    import subprocess
+    import sys
 
-    code = main(["run", "paper-fig3", "--set", "environment.normal=[0, 3]",
-                 "--out", str(tmp_path / "out")])
-    err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2 and len(err) == 1 and err[0].startswith("teledelay: error: environment.normal: ")
+    main = "import sys; from teledelay.cli import main; sys.exit(main(sys.argv[1:]))"
+    run = subprocess.run([sys.executable, "-c", main, "run", "paper-fig3", "--set",
+                          f"environment.normal={value}", "--out", str(tmp_path / "out")],
+                         capture_output=True, text=True)
+    err = run.stderr.strip().splitlines()
+    assert run.returncode == 2 and len(err) == 1, run.stderr
+    assert err[0].startswith("teledelay: error: environment.normal: ")
     assert not (tmp_path / "out").exists()
+
+
+def test_compare_tables_the_forces_along_the_wall_normal(tmp_path):
+    from teledelay.compare import compare
+
+    over = {"environment.normal": [0.0, -1.0], "environment.wall_x": 0.1,
+            "operator.target": [0.0, -0.2], "simulation.duration": 6.0}
+    results = compare("paper-fig3", ["adaptive"], tmp_path, overrides=over)
+    m = results[0].metrics
+    table = (tmp_path / "metrics.md").read_text()
+    row = next(line for line in table.splitlines() if "steady f_e along the wall normal" in line)
+    assert float(row.split("|")[3]) == pytest.approx(m["steady_fe_normal"], rel=1e-3)
+    assert m["steady_fe_normal"] > 0.1 and m["steady_fex"] == 0.0
+    header = (tmp_path / "metrics.csv").read_text().splitlines()[0].split(",")
+    assert {"steady_fe_normal", "steady_fex"} <= set(header)
 
 
 def test_a_wall_below_the_planar_arm_is_pressed_along_its_normal():

@@ -56,7 +56,8 @@ def unit_normal(normal, l):
                          f"task of {l} coordinates")
     if not np.all(np.isfinite(n)):
         raise ValueError(f"the wall normal {n.tolist()} is not finite")
-    length = float(np.linalg.norm(n))
+    with np.errstate(over="ignore"):  # a huge entry: an infinite length, refused below
+        length = float(np.linalg.norm(n))
     if abs(length - 1.0) > NORMAL_TOLERANCE:
         raise ValueError(f"the wall normal {n.tolist()} is not a unit vector (length "
                          f"{length:.6g})")
