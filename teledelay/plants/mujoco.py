@@ -146,6 +146,7 @@ from numba.core import types
 from numba.extending import intrinsic
 
 from .._jit import kernel
+from ..linalg import solve_square
 from ..devices.base import Device, DeviceLimits, DeviceState
 from ..models.arms import Chain, arm_hand, copy_arm, joint_positions, make_two_link
 from ..models.chain import PRISMATIC
@@ -891,8 +892,9 @@ def make_mujoco_plant(loop, integrator=None):
 def constraint_force(J, c, gram, out):
     """The force ``F`` (l,) on the tip with ``J^T F = c`` (``J`` (l, n), ``c`` (n,)), as
     ``-F`` into ``out`` (the builtin sign of ``f_e``): solved exactly for a square
-    two-by-two ``J``, in the least-squares sense ``J J^T F = J c`` otherwise (Gaussian
-    elimination with partial pivoting on ``gram``, (l, l + 1)); NaN if singular."""
+    two-by-two ``J``, in the least-squares sense ``J J^T F = J c`` otherwise
+    (:func:`teledelay.linalg.solve_square` on ``gram``, (l, l + 1), in place); not finite
+    if singular."""
     l = J.shape[0]
     n = J.shape[1]
     if l == 2 and n == 2:
@@ -904,7 +906,7 @@ def constraint_force(J, c, gram, out):
             out[0] = math.nan
             out[1] = math.nan
         return
-    for r in range(l):
+    for r in range(l):  # [J J^T | J c] in gram, solved in place
         for s in range(l):
             acc = 0.0
             for j in range(n):
@@ -914,29 +916,7 @@ def constraint_force(J, c, gram, out):
         for j in range(n):
             acc += J[r, j] * c[j]
         gram[r, l] = acc
-    for k in range(l):
-        pivot = k
-        for r in range(k + 1, l):
-            if abs(gram[r, k]) > abs(gram[pivot, k]):
-                pivot = r
-        if gram[pivot, k] == 0.0:
-            for r in range(l):
-                out[r] = math.nan
-            return
-        if pivot != k:
-            for s in range(l + 1):
-                tmp = gram[k, s]
-                gram[k, s] = gram[pivot, s]
-                gram[pivot, s] = tmp
-        for r in range(k + 1, l):
-            factor = gram[r, k] / gram[k, k]
-            for s in range(k, l + 1):
-                gram[r, s] -= factor * gram[k, s]
-    for k in range(l - 1, -1, -1):
-        acc = gram[k, l]
-        for s in range(k + 1, l):
-            acc -= gram[k, s] * out[s]
-        out[k] = acc / gram[k, k]
+    solve_square(gram[:, :l], gram[:, l], out, gram)
     for k in range(l):
         out[k] = -out[k]
 
