@@ -354,6 +354,7 @@ class _Figure:
         import matplotlib.pyplot as plt
 
         from .models.arms import joint_positions
+        from .models.environment import normal_axis
         from .models.operator import hand_reference, operator_from_section
 
         self.plt = plt
@@ -377,13 +378,10 @@ class _Figure:
         # the wall, when its normal is a task axis: the plane (line) where that coordinate
         # is ``value``; a wall of another normal is not drawn
         self.wall = None
-        if env["model"] == "wall":
-            normal = list(env.get("normal") or [1.0])
-            nonzero = [i for i, w in enumerate(normal) if w != 0.0]
-            if len(nonzero) == 1:
-                axis = nonzero[0]
-                self.wall = (axis, float(arms["s"].x0[axis])
-                             + math.copysign(1.0, normal[axis]) * env["wall_x"])
+        found = normal_axis(env.get("normal")) if env["model"] == "wall" else None
+        if found is not None:
+            axis, sign = found
+            self.wall = (axis, float(arms["s"].x0[axis]) + sign * env["wall_x"])
         self.forces = {s: np.column_stack([trace[f"f{'h' if s == 'm' else 'e'}{a}"]
                                            for a in "xyz"[:l]])[index] for s in SIDES}
         zoom = self.zoom = _zoom_axes([self.tips["m"], self.tips["s"], self.ref], l)

@@ -72,13 +72,10 @@ def _positions(ax, res, title=None):
 
 def _wall_axis(res):
     """``(axis letter, sign)`` when the wall's normal is a task axis, else ``None``."""
-    from .metrics import wall_normal
+    from .models.environment import normal_axis
 
-    normal = wall_normal(res.scenario, "xyz")
-    if len(normal) == 1:
-        (c, w), = normal.items()
-        return c, 1.0 if w > 0 else -1.0
-    return None
+    found = normal_axis(res.scenario["environment"].get("normal"))
+    return None if found is None else ("xyz"[found[0]], found[1])
 
 
 def _forces(ax, res, first, second, transient):

@@ -18,7 +18,7 @@ from collections import namedtuple
 import numpy as np
 
 from .._jit import kernel
-from ..models.environment import along_normal, contact_force, wall_force
+from ..models.environment import along_normal, contact_force, normal_axis, wall_force
 from ..signals import SignalLayout
 from .adaptive import (BACKWARD, FORWARD, SHARED_KEYS, build_slave_half, design_for,
                        filter_coefficient, local_for, master_command, predicted_signals)
@@ -125,15 +125,6 @@ def _roll_coupled(p, s, k, chi_s_received):
             x[v] = dsn.Phi[v, v] * vel + dsn.Gamma_Rinv[v, a] * f
 
 
-def wall_axis(normal):
-    """``(axis, sign)`` when the wall's ``normal`` is a task axis (``+-e_axis``), else
-    ``(-1, 0.0)``."""
-    nonzero = np.flatnonzero(np.asarray(normal) != 0.0)
-    if nonzero.size == 1:
-        return int(nonzero[0]), float(np.sign(normal[nonzero[0]]))
-    return -1, 0.0
-
-
 @kernel
 def known_model_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
     q, qd, f_h = meas.q, meas.qd, meas.force
@@ -177,7 +168,8 @@ def build(setup):
                                     BACKWARD(l).offsets("BackwardOffsets"),
                                     FORWARD(l).offsets("ForwardOffsets"),
                                     master_signals(l).offsets("KnownModelMasterLog"),
-                                    *wall_axis(setup.environment.normal))
+                                    # the per-axis rollout's axis, or -1: the coupled one
+                                    *(normal_axis(setup.environment.normal) or (-1, 0.0)))
     z = np.zeros
     state = KnownModelMasterState(ls, z(2 * l), z((d, 2 * l)), z(2 * l), z(l), z(l), z(l), z(l))
     master = ControllerHalf("master", params, state, sends=FORWARD(l), receives=BACKWARD(l),

@@ -22,14 +22,15 @@ components, so the force along the paper's x wall is, bit for bit, what the wall
 x alone gives, whatever the other coordinates hold.
 """
 
+import math
 from collections import namedtuple
 
 import numpy as np
 
 from .._jit import inline_kernel, kernel
 
-__all__ = ["Environment", "MODELS", "make_environment", "unit_normal", "wall_force",
-           "contact_force", "along_normal", "NORMAL_TOLERANCE"]
+__all__ = ["Environment", "MODELS", "make_environment", "unit_normal", "normal_axis",
+           "wall_force", "contact_force", "along_normal", "NORMAL_TOLERANCE"]
 
 MODELS = ("wall", "free")
 _WALL, _FREE = range(len(MODELS))
@@ -62,6 +63,17 @@ def unit_normal(normal, l):
         raise ValueError(f"the wall normal {n.tolist()} is not a unit vector (length "
                          f"{length:.6g})")
     return n / length
+
+
+def normal_axis(normal):
+    """``(axis, sign)`` when the wall's ``normal`` is a task axis (``sign * e_axis``), else
+    None; ``None`` (no declared normal) is the x axis."""
+    if normal is None:
+        return 0, 1.0
+    nonzero = [i for i, w in enumerate(normal) if w != 0.0]
+    if len(nonzero) != 1:
+        return None
+    return nonzero[0], math.copysign(1.0, normal[nonzero[0]])
 
 
 def make_environment(model="wall", wall_x=0.14, ke=30.0, be=1.0, normal=None, l=None):

@@ -585,13 +585,23 @@ class MujocoSlaveArm(Device):
 
     # ------------------------------------------------------------ from a loop
 
-    @staticmethod
-    def _loop_parts(loop, integrator, normal):
+    SLAVE_MODEL = None  # the ``slave.model`` a subclass's from_loop builds
+
+    @classmethod
+    def _loop_parts(cls, loop, integrator, normal):
         """What every slave of a wired loop shares: the wall's unit normal, the
-        integrator and the scenario's envelope as the limits."""
+        integrator and the scenario's envelope as the limits; a loop whose slave is not
+        this class's model is refused."""
+        given = loop.scenario["slave"]["model"]
+        if given != cls.SLAVE_MODEL:
+            from ..keys import ScenarioError
+
+            raise ScenarioError(f"slave.engine: {cls.__name__} is the {cls.SLAVE_MODEL} "
+                                f"slave (slave.model = \"{given}\"): mujoco_device(loop) "
+                                "picks the device of the loop's slave")
         env, model = loop.envelope, loop.slave_model
-        if normal is None:  # the scenario's key, when it has one
-            normal = loop.scenario["environment"].get("normal")
+        if normal is None:  # the scenario's, resolved
+            normal = loop.setup.environment.normal
         n = len(loop.setup.slave.q0)
         limits = DeviceLimits(np.full(n, np.inf), float(env.max_force), float(env.max_speed))
         return unit_normal(normal, len(model.x0)), integrator or INTEGRATOR, limits
@@ -623,6 +633,8 @@ class MujocoArm(MujocoSlaveArm):
         The wall's unit normal in the task frame (default x).
     """
 
+    SLAVE_MODEL = "two-link"
+
     def __init__(self, m1, m2, l1, l2, gravity, dt, substeps, environment, x0, l=2,
                  integrator=INTEGRATOR, limits=None, normal=None):
         if integrator not in INTEGRATORS:
@@ -642,15 +654,9 @@ class MujocoArm(MujocoSlaveArm):
         """The two-link slave of a wired loop, at its start state, the scenario's
         envelope as its limits (a URDF slave is :class:`MujocoURDFArm`'s, and
         :func:`mujoco_device` picks the right one)."""
+        normal, integrator, limits = cls._loop_parts(loop, integrator, normal)
         sc = loop.scenario
         section = sc["slave"]
-        if section["model"] != "two-link":
-            from ..keys import ScenarioError
-
-            raise ScenarioError("slave.engine: MujocoArm is the two-link slave "
-                                f"(slave.model = \"{section['model']}\"): a URDF slave is "
-                                "MujocoURDFArm's (mujoco_device(loop) picks)")
-        normal, integrator, limits = cls._loop_parts(loop, integrator, normal)
         sim = sc["simulation"]
         model = loop.slave_model
         self = cls(section["m1"], section["m2"], section["l1"], section["l2"],
@@ -711,6 +717,8 @@ class MujocoURDFArm(MujocoSlaveArm):
         The key a model MuJoCo refuses is refused as.
     """
 
+    SLAVE_MODEL = "urdf"
+
     def __init__(self, arm, theta, q0, x0, gravity, dt, substeps, environment, shapes=(),
                  integrator=INTEGRATOR, limits=None, normal=None, joint_names=None,
                  where="slave.urdf"):
@@ -741,15 +749,9 @@ class MujocoURDFArm(MujocoSlaveArm):
     def from_loop(cls, loop, integrator=INTEGRATOR, normal=None):
         """The URDF slave of a wired loop, at its start state, the scenario's envelope
         as its limits."""
+        normal, integrator, limits = cls._loop_parts(loop, integrator, normal)
         sc = loop.scenario
         section = sc["slave"]
-        if section["model"] != "urdf":
-            from ..keys import ScenarioError
-
-            raise ScenarioError("slave.engine: MujocoURDFArm is a URDF slave "
-                                f"(slave.model = \"{section['model']}\"): the two-link "
-                                "slave is MujocoArm's (mujoco_device(loop) picks)")
-        normal, integrator, limits = cls._loop_parts(loop, integrator, normal)
         sim = sc["simulation"]
         model = loop.slave_model
         return cls(model.arm, model.theta, loop.setup.slave.q0, model.x0, sim["gravity"],
