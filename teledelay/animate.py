@@ -353,7 +353,7 @@ class _Figure:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        from .models.arms import joint_positions
+        from .models.arms import joint_positions, make_arm_data
         from .models.environment import normal_axis
         from .models.operator import hand_reference, operator_from_section
 
@@ -362,8 +362,11 @@ class _Figure:
         l = arms["m"].l
         self.spatial = spatial = l == 3
         # the arm at every frame, in its base frame, (frames, points, 3)
-        self.joints = {s: np.array([joint_positions(arms[s].model, q) for q in np.column_stack(
-            [trace[f"q{s}{i + 1}"] for i in range(arms[s].n)])[index]]) for s in SIDES}
+        data = {s: make_arm_data(arms[s].model) for s in SIDES}
+        self.joints = {s: np.array([joint_positions(arms[s].model, q, data[s]) for q in
+                                    np.column_stack([trace[f"q{s}{i + 1}"]
+                                                     for i in range(arms[s].n)])[index]])
+                       for s in SIDES}
         # the tip at every sample would be costly for a URDF arm: the frames' tips
         self.tips = {s: self.joints[s][:, -1, :] for s in SIDES}
         hand = operator_from_section(scenario["operator"])

@@ -114,7 +114,7 @@ def _jdot_qd(l1, l2, q, qd):
 
 class _Arm:
     def __init__(self, arm):
-        self.l1, self.l2 = arm.l1, arm.l2
+        self.l1, self.l2 = arm.model.l1, arm.model.l2
         self.x0 = np.asarray(arm.x0, dtype=float)
         self.theta = np.asarray(arm.theta_true, dtype=float)
 
@@ -216,7 +216,7 @@ class _Local:
     textbook = False  # see adapt_on_previous
 
     def __init__(self, arm, sign, covariance, adapt, acceleration, dt):
-        self.l1, self.l2 = arm.l1, arm.l2
+        self.l1, self.l2 = arm.model.l1, arm.model.l2
         self.x0 = np.asarray(arm.x0, dtype=float)
         self.sign = sign
         self.theta = np.array(arm.theta_model, dtype=float)
@@ -358,7 +358,7 @@ class _PDDamping:
     def __init__(self, setup, side):
         g = setup.gains
         arm = setup.master if side == "master" else setup.slave
-        self.l1, self.l2 = arm.l1, arm.l2
+        self.l1, self.l2 = arm.model.l1, arm.model.l2
         self.x0 = np.asarray(arm.x0, dtype=float)
         self.theta_g = np.asarray(arm.theta_true if g["gravity"] == "exact"
                                   else arm.theta_model, dtype=float)

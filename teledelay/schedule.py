@@ -34,7 +34,7 @@ import numpy as np
 from ._jit import inline_kernel, kernel, loop_kernel
 from .channel import channel_receive, channel_send
 from .controllers import half_step
-from .controllers.base import make_meas
+from .controllers.base import Step, make_meas
 from .plants import plant_advance, plant_command, plant_sense
 from .plants.device import DevicePlant
 
@@ -152,10 +152,10 @@ def run_samples(env, pm, ps, mp, ms, sp, ss, fwd, bwd, wires, k0, k1, trace, mlo
         rx_step_m = channel_receive(bwd, k, wires.rx_m)
         rx_step_s = channel_receive(fwd, k, wires.rx_s)
         # 3. the two controller halves
-        half_step(mp, ms, k, meas_m, wires.rx_m, rx_step_m, wires.tau_m, wires.f_m,
-                  wires.tx_m, mlog[k])
-        half_step(sp, ss, k, meas_s, wires.rx_s, rx_step_s, wires.tau_s, wires.f_s,
-                  wires.tx_s, slog[k])
+        half_step(mp, ms, Step(k, meas_m, wires.rx_m, rx_step_m, wires.tau_m, wires.f_m,
+                               wires.tx_m, mlog[k]))
+        half_step(sp, ss, Step(k, meas_s, wires.rx_s, rx_step_s, wires.tau_s, wires.f_s,
+                               wires.tx_s, slog[k]))
         # 4. the packets
         channel_send(fwd, k, wires.tx_m)
         channel_send(bwd, k, wires.tx_s)

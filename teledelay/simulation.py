@@ -37,8 +37,7 @@ from .channel import delay_samples, make_channel
 from .channel.models import make_schedules
 from .controllers import CONTROLLERS, LoopSetup
 from .controllers.base import check_packets
-from .models.arm_setup import arm_setup
-from .models.arms import copy_arm
+from .models.arm_setup import arm_setup, plant_parameters
 from .models.environment import make_environment
 from .models.operator import operator_from_section
 from .plants.rigid import RigidArmModel, make_rigid_arm
@@ -64,14 +63,6 @@ def _oldest(held, nominal):
     k = np.arange(held.size)
     got = held >= 0
     return int(np.max(k[got] - held[got])) if np.any(got) else int(nominal)
-
-
-def _plant_parameters(arm):
-    """The plant's true parameters: a tuple of floats for the closed-form two-link arm,
-    the array of ten per body for a chain."""
-    if arm.kind == "two-link":
-        return tuple(float(v) for v in arm.theta_true)
-    return np.ascontiguousarray(arm.theta_true, dtype=np.float64)
 
 
 @dataclass
@@ -156,10 +147,10 @@ def build_loop(scenario):
     backward = make_channel(backward_held, slave_half.rest_packet)
     trace = TraceLayout(master.l, master.n, slave.n)
     substeps = sim["substeps"]
-    master_model = RigidArmModel(copy_arm(master.model), _plant_parameters(master),
+    master_model = RigidArmModel(master.model, plant_parameters(master),
                                  tuple(float(v) for v in master.x0), operator, 1.0, dt,
                                  substeps)
-    slave_model = RigidArmModel(copy_arm(slave.model), _plant_parameters(slave),
+    slave_model = RigidArmModel(slave.model, plant_parameters(slave),
                                 tuple(float(v) for v in slave.x0), environment, -1.0, dt,
                                 substeps)
     envelope = Envelope(dt, trace.offsets(), sim["max_speed"], sim["max_force"],

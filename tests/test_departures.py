@@ -26,7 +26,7 @@ from teledelay.controllers.pd_damping import check as pd_damping_check
 from teledelay.controllers.predictor import make_window, window_apply, window_fill, window_slide
 from teledelay.controllers.rls import make_rls, rls_update
 from teledelay.models.arm import mass_matrix
-from teledelay.models.arms import make_two_link
+from teledelay.models.two_link_type import make_two_link
 from teledelay.models.environment import make_environment, wall_force
 from teledelay.scenario import load_scenario
 from teledelay.simulation import build_loop

@@ -33,7 +33,8 @@ State = namedtuple("State", ["local", "chi", "f"])
 
 
 @kernel
-def example_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
+def example_step(p, s, io):
+    meas, rx, tau, force, tx, log = io.meas, io.rx, io.tau, io.force, io.tx, io.log
     L = force.shape[0]
     end_effector_state(p.local, s.local, meas.q, meas.qd, s.chi)
     for i in range(L):

@@ -22,7 +22,6 @@ from teledelay.live.loopback import _read_csv, free_ports
 from teledelay.live.wire import DATA, HEADER, decode, encode, parse_address
 from teledelay.metrics import METRIC_NAMES
 from teledelay.scenario import load_scenario
-from teledelay.simulation import build_loop
 
 TIMEOUT = 180  # s: a bound on any one command here, far above what they take
 

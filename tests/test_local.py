@@ -5,7 +5,7 @@ import pytest
 
 from teledelay import TwoLinkArm
 from teledelay.controllers.local import end_effector_state, local_torque, make_local
-from teledelay.models.arms import make_two_link
+from teledelay.models.two_link_type import make_two_link
 from teledelay.scenario import load_scenario
 from teledelay.simulation import Simulator, build_loop
 

@@ -3,7 +3,7 @@
 import numpy as np
 
 from teledelay.models.arm import base_parameters, mechanical_energy
-from teledelay.models.arms import make_two_link
+from teledelay.models.two_link_type import make_two_link
 from teledelay.models.environment import make_environment
 from teledelay.models.operator import make_operator
 from teledelay.plants.rigid import RigidArmModel, make_rigid_arm, rigid_advance

@@ -21,7 +21,7 @@ from teledelay.controllers.local import (LocalParams, end_effector_state,  # noq
                                          gravity_compensated_torque, gravity_parameters,
                                          make_kinematics)
 from teledelay.scenario import load_scenario  # noqa: E402
-from teledelay.scenario.arms import urdf_arm  # noqa: E402
+from teledelay.models.urdf_type import urdf_arm  # noqa: E402
 
 CLASSICAL = ("pd-damping", "position-force", "position-position", "wave-variable", "tdpa",
              "smith")
@@ -255,10 +255,10 @@ def test_the_posture_law_is_a_scenario_key_of_the_classical_schemes():
 def test_the_model_mass_matrix_is_the_regressors(scenario):
     """``M_hat`` of the posture law (one CRBA pass on the base parameters) is the mass
     matrix of the regressor, ``M_hat e_j = Y(q, 0, e_j) theta - g(q)``, to rounding."""
-    from teledelay.models.arms import arm_mass_matrix, arm_regressor, copy_arm
+    from teledelay.models.arms import arm_mass_matrix, arm_regressor, make_arm_data
 
     sc, setup, arm, robot = _arm(scenario)
-    model = copy_arm(arm.model)
+    model, data = arm.model, make_arm_data(arm.model)
     n = arm.n
     rng = np.random.default_rng(5)
     zero, Y, Mhat = np.zeros(n), np.zeros((n, arm.theta_model.size)), np.zeros((n, n))
@@ -267,13 +267,13 @@ def test_the_model_mass_matrix_is_the_regressors(scenario):
         theta = gravity_parameters(arm, which)
         for _ in range(50):
             q = arm.posture + rng.uniform(-1.0, 1.0, n)
-            arm_regressor(model, q, zero, zero, Y)
+            arm_regressor(model, data, q, zero, zero, Y)
             g = Y @ theta
             columns = np.empty((n, n))
             for j in range(n):
-                arm_regressor(model, q, zero, np.eye(n)[j], Y)
+                arm_regressor(model, data, q, zero, np.eye(n)[j], Y)
                 columns[:, j] = Y @ theta - g
-            arm_mass_matrix(model, theta, q, Mhat)
+            arm_mass_matrix(model, data, theta, q, Mhat)
             assert np.array_equal(Mhat, Mhat.T)
             worst = max(worst, np.abs(Mhat - columns).max() / np.abs(columns).max())
     assert worst < 1e-10, worst

@@ -105,7 +105,7 @@ def test_every_packet_field_and_signal_is_written_where_its_layout_says(controll
     its packet and of its log is written each sample (buffers poisoned with NaN before),
     each packet field decodes by name to what its name says, and the log's fields name
     the trace's columns in order."""
-    from teledelay.models.arms import arm_hand
+    from teledelay.models.arms import arm_hand, make_arm_data
 
     loop = teledelay.simulation.build_loop(
         teledelay.load_scenario("paper-fig3", controller=controller))
@@ -125,7 +125,7 @@ def test_every_packet_field_and_signal_is_written_where_its_layout_says(controll
             assert np.all(np.isfinite(cmd.packet)), (half.side, cmd.packet)
             assert np.all(np.isfinite(cmd.signals)), (half.side, cmd.signals)
             x, xd, J = np.zeros(l), np.zeros(l), np.zeros((l, n))
-            arm_hand(arm.model, arm.x0, meas.q, meas.qd, x, xd, J)
+            arm_hand(arm.model, make_arm_data(arm.model), arm.x0, meas.q, meas.qd, x, xd, J)
             chi = np.concatenate([x, xd])
             for name, value in half.decode(cmd.packet).items():
                 np.testing.assert_allclose(
@@ -194,7 +194,6 @@ def test_every_offsets_type_is_found_by_its_name_in_a_fresh_process():
 
 
 def test_the_loop_cache_index_reads_in_a_process_that_built_nothing():
-    import pickle
     import subprocess
     import sys
 

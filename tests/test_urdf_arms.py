@@ -211,7 +211,7 @@ def test_the_posture_torque_of_the_classical_schemes_leaves_the_tip_alone(scenar
     ``(I - J^T J^+T) M qdd`` fails this by a factor of the order of one."""
     from teledelay.controllers.local import (end_effector_state, gravity_compensated_torque,
                                              gravity_parameters, make_kinematics)
-    from teledelay.scenario.arms import urdf_arm
+    from teledelay.models.urdf_type import urdf_arm
 
     sc = load_scenario(scenario, controller="pd-damping")
     setup = teledelay.simulation.build_loop(sc).setup

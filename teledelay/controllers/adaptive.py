@@ -330,7 +330,9 @@ def master_command(p, s, q, qd, f_h, tau, force, log):
 
 
 @kernel
-def adaptive_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
+def adaptive_master_step(p, s, io):
+    meas, rx, rx_step, tau = io.meas, io.rx, io.rx_step, io.tau
+    force, tx, log = io.force, io.tx, io.log
     q, qd, f_h = meas.q, meas.qd, meas.force
     L = f_h.shape[0]
     N = 2 * L
@@ -463,7 +465,8 @@ ImpedanceSlaveState = namedtuple("ImpedanceSlaveState", ["local", "chi_s", "xdd"
 
 
 @kernel
-def impedance_slave_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
+def impedance_slave_step(p, s, io):
+    meas, rx, tau, force, tx, log = io.meas, io.rx, io.tau, io.force, io.tx, io.log
     q, qd, f_e = meas.q, meas.qd, meas.force
     L = f_e.shape[0]
     N = 2 * L

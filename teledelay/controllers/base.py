@@ -19,10 +19,13 @@ half is a block with declared inputs, outputs and state:
   ``params.tx``, ``params.log``: computed from the declarations, never written by
   hand); :func:`put` writes a field.
 
-The step of a half is a compiled kernel ``step(params, state, k, meas, rx, rx_step,
-tau, force, tx, log)``. Kernels register against their state type with
-:func:`register_half`; :func:`half_step` then calls the right one, in the compiled
-simulation loop (resolved at compile time) and from Python alike.
+The step of a half is a compiled kernel ``step(params, state, io)``: its inputs and
+outputs travel as one bundle, a :data:`Step` named tuple of the fields above, which the
+kernel reads by name (``io.meas``, ``io.tx``); a field every half gets is a field of
+:data:`Step` and of the engine that fills it, not an argument of every kernel. Kernels
+register against their state type with :func:`register_half`; :func:`half_step` then
+calls the right one, in the compiled simulation loop (resolved at compile time) and
+from Python alike.
 """
 
 from collections import namedtuple
@@ -33,15 +36,24 @@ import numpy as np
 from numba.core import types
 from numba.extending import overload
 
-from .._jit import kernel
+from .._jit import kernel, loop_kernel
 from ..signals import MEASUREMENTS, Layout, SignalLayout, measurement_layout
 
 __all__ = ["ControllerHalf", "Measurements", "Command", "ControllerSpec", "LoopSetup",
-           "register_half", "half_step", "Meas", "make_meas", "check_packets", "put"]
+           "register_half", "half_step", "Step", "Meas", "make_meas", "check_packets", "put"]
 
 Meas = namedtuple("Meas", MEASUREMENTS)
 Meas.__doc__ = """A half's measurements, one array per field of
 :data:`teledelay.signals.MEASUREMENTS` (q, qd, qdd: n; force: l)."""
+
+
+Step = namedtuple("Step", ["k", "meas", "rx", "rx_step", "tau", "force", "tx", "log"])
+Step.__doc__ = """A half's inputs and outputs for one sample, the one argument of its step
+after its parameters and state. Inputs: the sample index ``k`` (int), the measurements
+``meas`` (:data:`Meas`), the packet ``rx`` held from the other side and the sample index
+``rx_step`` it was sent at (int, -1 before any); outputs, written by the step: the joint
+torque ``tau`` (n), the end-effector control force ``force`` (l), the packet ``tx`` and
+the ``log`` of internal signals."""
 
 
 def make_meas(n, l):
@@ -67,23 +79,31 @@ def register_half(state_type, step_kernel):
     _KERNELS[state_type] = step_kernel
 
 
-def half_step(params, state, k, meas, rx, rx_step, tau, force, tx, log):
-    """Run one sample of a controller half (dispatch on the type of ``state``)."""
-    _KERNELS[type(state)](params, state, k, meas, rx, rx_step, tau, force, tx, log)
+def half_step(params, state, io):
+    """Run one sample of a controller half (dispatch on the type of ``state``); ``io``
+    is its :data:`Step`."""
+    _KERNELS[type(state)](params, state, io)
 
 
 @overload(half_step)
-def _half_step_compiled(params, state, k, meas, rx, rx_step, tau, force, tx, log):
+def _half_step_compiled(params, state, io):
     if not isinstance(state, types.BaseNamedTuple):
         return None
     step_kernel = _KERNELS.get(state.instance_class)
     if step_kernel is None:
         return None
 
-    def impl(params, state, k, meas, rx, rx_step, tau, force, tx, log):
-        step_kernel(params, state, k, meas, rx, rx_step, tau, force, tx, log)
+    def impl(params, state, io):
+        step_kernel(params, state, io)
 
     return impl
+
+
+@loop_kernel(keyed_by=("teledelay.controllers",))
+def _step_from_python(params, state, k, meas, rx, rx_step, tau, force, tx, log):
+    # the bundle is made in compiled code: handed from Python, a Step of nested named
+    # tuples cost 1.7 us more per call to type and unbox than its fields one by one
+    half_step(params, state, Step(k, meas, rx, rx_step, tau, force, tx, log))
 
 
 class ControllerHalf:
@@ -146,7 +166,9 @@ class ControllerHalf:
         self.local = local
         self._diagnostics = dict(diagnostics or {})
         self.k = 0
-        self._kernel = _KERNELS[type(state)]
+        if type(state) not in _KERNELS:
+            raise ValueError(f"no step kernel is registered for the state type "
+                             f"{type(state).__qualname__} (register_half)")
         self._meas = make_meas(self.n, self.l)
         self._tau = np.zeros(self.n)
         self._force = np.zeros(self.l)
@@ -225,8 +247,8 @@ class ControllerHalf:
 
     def step_raw(self, k, meas, rx, rx_step):
         """The kernel itself, unchecked: ``meas`` a :data:`Meas`, writes the buffers."""
-        self._kernel(self.params, self.state, k, meas, rx, rx_step, self._tau, self._force,
-                     self._tx, self._log)
+        _step_from_python(self.params, self.state, k, meas, rx, rx_step, self._tau,
+                          self._force, self._tx, self._log)
 
 
 def check_packets(master, slave):

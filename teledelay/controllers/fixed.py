@@ -126,7 +126,8 @@ def _roll_coupled(p, s, k, chi_s_received):
 
 
 @kernel
-def known_model_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
+def known_model_master_step(p, s, io):
+    k, meas, rx, tau, force, tx, log = io.k, io.meas, io.rx, io.tau, io.force, io.tx, io.log
     q, qd, f_h = meas.q, meas.qd, meas.force
     L = f_h.shape[0]
     N = 2 * L

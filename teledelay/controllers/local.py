@@ -49,7 +49,7 @@ import numpy as np
 from .._jit import kernel
 from ..linalg import solve_spd_rows, solve_square, task_to_joint
 from ..models.arms import (arm_dimensions, arm_kinematics, arm_mass_matrix, arm_regressor,
-                           copy_arm)
+                           make_arm_data)
 from .gains import GRAVITY_MODELS, POSTURE_LAWS
 from .rls import make_rls, rls_update
 
@@ -70,7 +70,7 @@ LocalParams = namedtuple("LocalParams",
 LocalParams.__doc__ = """Kinematics the controller knows and how it adapts.
 
 arm : the arm model (:mod:`teledelay.models.arms`; kinematics are known, only the
-    dynamics are uncertain), with its own scratch
+    dynamics are uncertain), shared; the controller's data of it is ``LocalState.arm``
 x0 : (l,) end-effector start position in the base frame, m
 ext_sign : +1 on the master (hand force), -1 on the slave (contact force)
 adapt : 1 to run the RLS (26)-(33), 0 for the fixed law (9)-(10)
@@ -89,13 +89,15 @@ LocalState = namedtuple("LocalState", ["est", "prev_q", "prev_qd", "prev_tau", "
                                        "prev_J", "has_prev", "J", "Y", "y", "qdd", "jd", "r",
                                        "qdd_null", "JJt", "lam", "work", "grav", "zero",
                                        "saturated", "tank", "tau_null", "q_null", "has_null",
-                                       "Mhat", "JMinv", "chol"])
+                                       "Mhat", "JMinv", "chol", "arm"])
 LocalState.__doc__ = """est: the RLS of ``theta``; prev_*: q, qd, tau, f_ext of the last
 sample and its Jacobian; has_prev: (1,) int; J (l, n), Y (n, p), y (n,) and the rest:
 workspace; saturated: (1,) int, the samples whose commanded force was limited; tank (1,):
 the passive posture law's stored energy ``T_k``, J; tau_null, q_null (n,): the posture
 torque held over the last period and the joints it started from; has_null: (1,) int;
-Mhat (n, n), JMinv (l, n), chol (n, n): workspace of :func:`posture_torque`."""
+Mhat (n, n), JMinv (l, n), chol (n, n): workspace of :func:`posture_torque`; arm: this
+controller's data of the arm model ``LocalParams.arm``
+(:func:`~teledelay.models.arms.make_arm_data`)."""
 
 
 def make_local(arm, x0, ext_sign, theta0, covariance, adapt=True, acceleration="sensor",
@@ -117,7 +119,7 @@ def make_local(arm, x0, ext_sign, theta0, covariance, adapt=True, acceleration="
         raise ValueError(f"max_force must be > 0 (inf for none), got {max_force}")
     n, l, p = arm_dimensions(arm)
     posture = np.zeros(n) if posture is None else np.asarray(posture, dtype=np.float64)
-    params = LocalParams(copy_arm(arm), np.ascontiguousarray(x0, dtype=np.float64).reshape(l),
+    params = LocalParams(arm, np.ascontiguousarray(x0, dtype=np.float64).reshape(l),
                          float(ext_sign), int(bool(adapt)),
                          ACCELERATION_SOURCES.index(acceleration), float(dt),
                          np.ascontiguousarray(posture.reshape(n)), float(posture_stiffness),
@@ -129,7 +131,8 @@ def make_local(arm, x0, ext_sign, theta0, covariance, adapt=True, acceleration="
                        z(l),
                        z(l), z(n), z((l, l)), z(l), z((l, l + 1)), z(n), z(n),
                        np.zeros(1, dtype=np.int64), np.full(1, float(posture_energy)), z(n),
-                       z(n), np.zeros(1, dtype=np.int64), z((n, n)), z((l, n)), z((n, n)))
+                       z(n), np.zeros(1, dtype=np.int64), z((n, n)), z((l, n)), z((n, n)),
+                       make_arm_data(arm))
     return params, state
 
 
@@ -170,7 +173,7 @@ def end_effector_state(lp, ls, q, qd, chi):
     """``chi = [x - x0, J qd]`` (2 l,), the end-effector state of the paper; ``J`` and the
     drift ``Jdot qd`` in ``ls.J``, ``ls.jd``."""
     l = lp.x0.shape[0]
-    arm_kinematics(lp.arm, lp.x0, q, qd, chi[0:l], chi[l:2 * l], ls.J, ls.jd)
+    arm_kinematics(lp.arm, ls.arm, lp.x0, q, qd, chi[0:l], chi[l:2 * l], ls.J, ls.jd)
 
 
 @kernel
@@ -192,7 +195,7 @@ def local_adapt(lp, ls, qd, qdd_sensor):
             qdd[i] = (qd[i] - ls.prev_qd[i]) / lp.dt
     # y = tau + s J^T f_ext at the previous sample (J(q) of that sample, kept by local_torque)
     J = ls.prev_J
-    arm_regressor(lp.arm, ls.prev_q, ls.prev_qd, qdd, ls.Y)
+    arm_regressor(lp.arm, ls.arm, ls.prev_q, ls.prev_qd, qdd, ls.Y)
     s = lp.ext_sign
     f = ls.prev_f
     for j in range(n):
@@ -251,7 +254,7 @@ def local_torque(lp, ls, q, qd, xdd_des, f_ext, tau):
         posture_acceleration(lp, q, qd, ls.qdd_null)
     # qdd_d = J^+ (xdd_d - Jdot qd) + (I - J^+ J) qdd_posture
     task_to_joint(J, ls.r, ls.qdd_null, ls.qdd, ls.JJt, ls.lam, ls.work)
-    arm_regressor(lp.arm, q, qd, ls.qdd, ls.Y)
+    arm_regressor(lp.arm, ls.arm, q, qd, ls.qdd, ls.Y)
     theta = ls.est.theta
     s = lp.ext_sign
     p = theta.shape[0]
@@ -329,7 +332,7 @@ def gravity_compensated_torque(lp, ls, theta_g, q, qd, f, tau):
     l = f.shape[0]
     p = theta_g.shape[0]
     zero = ls.zero
-    arm_regressor(lp.arm, q, zero, zero, ls.Y)
+    arm_regressor(lp.arm, ls.arm, q, zero, zero, ls.Y)
     for i in range(n):
         acc = 0.0
         for j in range(p):
@@ -343,12 +346,12 @@ def gravity_compensated_torque(lp, ls, theta_g, q, qd, f, tau):
 
 
 @kernel
-def _model_mass_matrix(lp, theta_g, q, out):
+def _model_mass_matrix(lp, ls, theta_g, q, out):
     """``out = M_hat(q)``, the mass matrix of ``theta_g``: the one of the regressor,
     ``M_hat e_j = Y(q, 0, e_j) theta_g - g(q)``, in one pass (the arm's closed form, or
     the chain's CRBA on the full vector with the base parameters ``theta_g``), exactly
     symmetric (the damper's sign, (9.4))."""
-    arm_mass_matrix(lp.arm, theta_g, q, out)
+    arm_mass_matrix(lp.arm, ls.arm, theta_g, q, out)
 
 
 @kernel
@@ -386,7 +389,7 @@ def posture_torque(lp, ls, theta_g, q, qd, tau):
     if lp.posture_law == _EUCLIDEAN:
         posture_acceleration(lp, q, qd, ls.qdd_null)
         euclidean_null_projection(ls, J, ls.qdd_null)  # (I - J^+ J) qdd_posture  (9.8)
-        arm_regressor(lp.arm, q, zero, ls.qdd_null, ls.Y)
+        arm_regressor(lp.arm, ls.arm, q, zero, ls.qdd_null, ls.Y)
         for i in range(n):  # M (I - J^+ J) qdd_posture
             acc = -ls.grav[i]
             for j in range(p):
@@ -409,7 +412,7 @@ def posture_torque(lp, ls, theta_g, q, qd, tau):
         beta = 0.0
     else:
         beta = min(1.0, tank[0] / (TANK_RAMP * cap))  # (9.5)
-    _model_mass_matrix(lp, theta_g, q, ls.Mhat)
+    _model_mass_matrix(lp, ls, theta_g, q, ls.Mhat)
     # a = beta K_p (I - J^+ J)(q_p - q) - K_d qd,  J^+ = J^T (J J^T)^-1          (9.1)
     a = ls.qdd_null
     for i in range(n):

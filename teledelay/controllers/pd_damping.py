@@ -76,7 +76,8 @@ def packet(space, n, l, side):
 
 
 @kernel
-def pd_damping_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
+def pd_damping_step(p, s, io):
+    meas, rx, tau, force, tx = io.meas, io.rx, io.tau, io.force, io.tx
     q, qd = meas.q, meas.qd
     L = force.shape[0]
     end_effector_state(p.local, s.local, q, qd, s.chi)

@@ -71,7 +71,8 @@ def master_display_force(p, chi_m, f_e_received, out):
 
 
 @kernel
-def position_force_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
+def position_force_master_step(p, s, io):
+    meas, rx, tau, force, tx = io.meas, io.rx, io.tau, io.force, io.tx
     L = force.shape[0]
     end_effector_state(p.local, s.local, meas.q, meas.qd, s.chi)
     master_display_force(p, s.chi, rx[p.rx.f_e:p.rx.f_e + L], force)
@@ -83,7 +84,8 @@ def position_force_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
 
 
 @kernel
-def position_force_slave_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
+def position_force_slave_step(p, s, io):
+    meas, rx, tau, force, tx = io.meas, io.rx, io.tau, io.force, io.tx
     L = force.shape[0]
     end_effector_state(p.local, s.local, meas.q, meas.qd, s.chi)
     slave_pd_force(p, s.chi, rx[p.rx.chi_m:p.rx.chi_m + 2 * L], force)

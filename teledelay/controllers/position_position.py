@@ -54,8 +54,9 @@ CouplingState = namedtuple("CouplingState", ["local", "chi", "f"])
 
 
 @kernel
-def coupling_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
+def coupling_step(p, s, io):
     """One side of the coupling: the same law on both, signs and offsets from ``p``."""
+    meas, rx, tau, force, tx = io.meas, io.rx, io.tau, io.force, io.tx
     L = force.shape[0]
     end_effector_state(p.local, s.local, meas.q, meas.qd, s.chi)
     other = p.rx.chi

@@ -89,7 +89,8 @@ def model_step(p, model, chi_m, dt, f_e_out):
 
 
 @kernel
-def smith_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
+def smith_master_step(p, s, io):
+    k, meas, rx, tau, force, tx, log = io.k, io.meas, io.rx, io.tau, io.force, io.tx, io.log
     L = force.shape[0]
     local = p.display.local
     end_effector_state(local, s.local, meas.q, meas.qd, s.chi)
@@ -119,21 +120,21 @@ register_half(SmithMasterState, smith_master_step)
 
 def end_effector_mass(arm):
     """Diagonal of ``(J M^-1 J^T)^-1`` at the start pose, with the controllers' model."""
-    from ..models.arms import arm_hand, arm_regressor, copy_arm
+    from ..models.arms import arm_hand, arm_regressor, make_arm_data
 
-    model = copy_arm(arm.model)
+    model, data = arm.model, make_arm_data(arm.model)
     n, l = arm.n, arm.l
     J = np.zeros((l, n))
-    arm_hand(model, arm.x0, arm.q0, np.zeros(n), np.zeros(l), np.zeros(l), J)
+    arm_hand(model, data, arm.x0, arm.q0, np.zeros(n), np.zeros(l), np.zeros(l), J)
     Y = np.zeros((n, arm.p))
     M = np.zeros((n, n))
     zero = np.zeros(n)
-    arm_regressor(model, arm.q0, zero, zero, Y)
+    arm_regressor(model, data, arm.q0, zero, zero, Y)
     gravity = Y @ arm.theta_model
     for j in range(n):  # the columns of M(q0): M e_j = Y(q0, 0, e_j) theta - g(q0)
         e = np.zeros(n)
         e[j] = 1.0
-        arm_regressor(model, arm.q0, zero, e, Y)
+        arm_regressor(model, data, arm.q0, zero, e, Y)
         M[:, j] = Y @ arm.theta_model - gravity
     return np.diag(np.linalg.inv(J @ np.linalg.solve(M, J.T))).copy()
 

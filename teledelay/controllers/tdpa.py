@@ -92,7 +92,8 @@ def passivity_controller(force, velocity, out_sign, energy, received_in, dt):
 
 
 @kernel
-def tdpa_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
+def tdpa_master_step(p, s, io):
+    meas, rx, tau, force, tx, log = io.meas, io.rx, io.tau, io.force, io.tx, io.log
     L = force.shape[0]
     end_effector_state(p.local, s.local, meas.q, meas.qd, s.chi)
     master_display_force(p, s.chi, rx[p.rx.f_e:p.rx.f_e + L], force)
@@ -110,7 +111,8 @@ def tdpa_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
 
 
 @kernel
-def tdpa_slave_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
+def tdpa_slave_step(p, s, io):
+    meas, rx, tau, force, tx, log = io.meas, io.rx, io.tau, io.force, io.tx, io.log
     L = force.shape[0]
     end_effector_state(p.local, s.local, meas.q, meas.qd, s.chi)
     slave_pd_force(p, s.chi, rx[p.rx.chi_m:p.rx.chi_m + 2 * L], force)

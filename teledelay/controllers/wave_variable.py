@@ -100,7 +100,8 @@ def slave_wave(b, u_s, f_s):
 
 
 @kernel
-def wave_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
+def wave_master_step(p, s, io):
+    meas, rx, tau, force, tx, log = io.meas, io.rx, io.tau, io.force, io.tx, io.log
     L = force.shape[0]
     end_effector_state(p.local, s.local, meas.q, meas.qd, s.chi)
     for i in range(L):
@@ -125,7 +126,8 @@ def wave_master_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
 
 
 @kernel
-def wave_slave_step(p, s, k, meas, rx, rx_step, tau, force, tx, log):
+def wave_slave_step(p, s, io):
+    meas, rx, tau, force, tx, log = io.meas, io.rx, io.tau, io.force, io.tx, io.log
     L = force.shape[0]
     end_effector_state(p.local, s.local, meas.q, meas.qd, s.chi)
     b = p.b

@@ -148,7 +148,9 @@ from numba.extending import intrinsic
 from .._jit import kernel
 from ..linalg import solve_square
 from ..devices.base import Device, DeviceLimits, DeviceState
-from ..models.arms import Chain, arm_hand, copy_arm, joint_positions, make_two_link
+from ..models.arms import arm_hand, joint_positions, make_arm_data
+from ..models.two_link_type import make_two_link
+from ..models.urdf_type import Chain, make_chain_arm
 from ..models.chain import PRISMATIC
 from ..models.environment import MODELS as ENVIRONMENT_MODELS
 from ..models.environment import unit_normal
@@ -157,7 +159,7 @@ from .base import register_engine, register_plant
 __all__ = ["MujocoSlaveArm", "MujocoArm", "MujocoURDFArm", "MujocoSlave", "MujocoPlant",
            "MujocoTwoLink", "slave_mjcf", "chain_mjcf", "wall_geom", "wall_solref",
            "rendered_wall", "mujoco_device", "mujoco_plant", "mujoco_two_link",
-           "make_mujoco_plant", "check_urdf_slave", "check_slave_arm", "require_mujoco",
+           "make_mujoco_plant", "check_slave", "check_urdf_slave", "check_slave_arm", "require_mujoco",
            "to_absolute", "to_relative", "IMPEDANCE", "TIP_RADIUS", "INTEGRATOR", "INTEGRATORS",
            "ROD_AXIAL_INERTIA", "MJ_MINVAL"]
 
@@ -507,6 +509,7 @@ class MujocoSlaveArm(Device):
         self._force6 = np.zeros(6)
         self._fe = np.zeros(self.l)
         self._arm = arm
+        self._arm_data = make_arm_data(arm)
         self._x0 = np.array(x0, dtype=np.float64)
         self._x, self._xd, self._J = np.zeros(self.l), np.zeros(self.l), np.zeros((self.l, n))
         self._qdd = np.zeros(n)
@@ -559,7 +562,7 @@ class MujocoSlaveArm(Device):
             raise RuntimeError(f"read at t = {t!r} s, but the MuJoCo arm is at "
                                f"{self._k * self.dt!r} s (advance it in lockstep)")
         q, qd = self.state()
-        arm_hand(self._arm, self._x0, q, qd, self._x, self._xd, self._J)
+        arm_hand(self._arm, self._arm_data, self._x0, q, qd, self._x, self._xd, self._J)
         force = self.contact_force_now().copy() if self.has_wall else np.zeros(self.l)
         return DeviceState(q, qd, self._qdd.copy(), self._x.copy(), self._xd.copy(), force)
 
@@ -692,7 +695,7 @@ class MujocoURDFArm(MujocoSlaveArm):
 
     Parameters
     ----------
-    arm : teledelay.models.arms.Chain or teledelay.models.urdf.SerialArm
+    arm : teledelay.models.urdf_type.Chain or teledelay.models.urdf.SerialArm
         The package's chain of the arm (a ``SerialArm`` gives its ``model``).
     theta : array_like (10 n,)
         The inertial parameters the plant integrates (the URDF's).
@@ -725,11 +728,8 @@ class MujocoURDFArm(MujocoSlaveArm):
         if integrator not in INTEGRATORS:
             raise ValueError(f"integrator must be one of {', '.join(INTEGRATORS)}")
         if not isinstance(arm, Chain):  # a SerialArm
-            from ..models.arms import make_chain_arm
-
             joint_names = arm.joint_names if joint_names is None else joint_names
             arm = make_chain_arm(arm.model, arm.base_columns)
-        arm = copy_arm(arm)
         chain = arm.model
         q0 = np.ascontiguousarray(q0, dtype=np.float64)
         task = chain.task
@@ -766,8 +766,22 @@ MujocoSlave = MujocoArm
 def mujoco_device(loop, integrator=None, normal=None):
     """The MuJoCo slave of a wired loop as a device: :class:`MujocoArm` for a two-link
     slave, :class:`MujocoURDFArm` for a URDF one, at the start state."""
-    kind = MujocoArm if loop.scenario["slave"]["model"] == "two-link" else MujocoURDFArm
+    kind = (MujocoArm if loop.scenario["slave"]["model"] == MujocoArm.SLAVE_MODEL
+            else MujocoURDFArm)
     return kind.from_loop(loop, integrator or INTEGRATOR, normal)
+
+
+def check_slave(section, gravity, where="slave"):
+    """Refuse, before a run, a ``[slave]`` with ``engine = "mujoco"`` that MuJoCo would
+    refuse to build: a two-link arm by :func:`check_slave_arm`, a URDF arm by
+    :func:`check_urdf_slave`. Raises :class:`~teledelay.keys.ScenarioError` naming the
+    key."""
+    if section["model"] == MujocoArm.SLAVE_MODEL:
+        check_slave_arm(section["m1"], section["m2"], section["l1"], section["l2"], where)
+    else:
+        from ..models.urdf_type import urdf_arm
+
+        check_urdf_slave(section, urdf_arm(section, gravity, where=where), gravity, where)
 
 
 def check_urdf_slave(section, robot, gravity, where="slave"):
@@ -793,10 +807,11 @@ def check_urdf_slave(section, robot, gravity, where="slave"):
 MujocoPlant = namedtuple("MujocoPlant", [
     "step", "forward", "first_step", "rk4", "model", "data", "substeps",
     "qpos", "qvel", "qacc", "qfrc_applied", "qfrc_constraint",
-    "arm", "x0", "q", "qd", "J", "amap", "amap_inverse_t", "c", "gram"])
+    "arm", "arm_data", "x0", "q", "qd", "J", "amap", "amap_inverse_t", "c", "gram"])
 MujocoPlant.__doc__ = """A MuJoCo slave as a compiled plant: the addresses of the MuJoCo
 functions, of its ``mjModel`` and ``mjData``, the substeps and integrator (``rk4``), the
-data's arrays, the package's kinematics of the same arm (``arm``, the start tip ``x0``)
+data's arrays, the package's kinematics of the same arm (``arm``, the plant's data of
+it ``arm_data``, the start tip ``x0``)
 with scratch for the joint coordinates and the tip Jacobian, the map ``A`` of the joint
 coordinates (``q = A r``) and ``A^-T``, and scratch for the constraint force (``c``) and
 its least-squares solve (``gram``, (l, l + 1))."""
@@ -854,7 +869,7 @@ def mujoco_plant(device, arm=None, x0=None):
     def address(name):
         return np.uint64(ctypes.cast(getattr(lib, name), ctypes.c_void_p).value)
 
-    arm = copy_arm(device._arm) if arm is None else arm
+    arm = device._arm if arm is None else arm
     x0 = tuple(float(v) for v in (device._x0 if x0 is None else x0))
     d = device.data
     rk4 = device.integrator == "RK4"
@@ -863,7 +878,7 @@ def mujoco_plant(device, arm=None, x0=None):
                        address("mj_RungeKutta" if rk4 else "mj_implicit"), rk4,
                        np.uint64(device.model._address), np.uint64(d._address),
                        int(device.substeps), d.qpos, d.qvel, d.qacc, d.qfrc_applied,
-                       d.qfrc_constraint, arm, x0, np.zeros(n), np.zeros(n), np.zeros((l, n)),
+                       d.qfrc_constraint, arm, make_arm_data(arm), x0, np.zeros(n), np.zeros(n), np.zeros((l, n)),
                        np.ascontiguousarray(device.amap),
                        np.ascontiguousarray(device.amap_inverse.T), np.zeros(n),
                        np.zeros((l, l + 1)))
@@ -887,7 +902,7 @@ def make_mujoco_plant(loop, integrator=None):
 
         return DevicePlant(device, loop.setup.dt), device
     model = loop.slave_model
-    return mujoco_plant(device, copy_arm(model.arm), model.x0), device
+    return mujoco_plant(device, model.arm, model.x0), device
 
 
 @kernel
@@ -936,7 +951,7 @@ def mujoco_sense(p, t, meas, x, xd):
             b += p.amap[i, j] * p.qvel[j]
         p.q[i] = a
         p.qd[i] = b
-    arm_hand(p.arm, p.x0, p.q, p.qd, x, xd, p.J)
+    arm_hand(p.arm, p.arm_data, p.x0, p.q, p.qd, x, xd, p.J)
     # f_e: J^T F = A^-T qfrc_constraint (the joint coordinates'), f_e = -F
     for i in range(n):
         a = 0.0

@@ -25,7 +25,7 @@ from numba.core import types
 from numba.extending import overload
 
 from .._jit import inline_kernel, kernel
-from ..models.arms import arm_hand, arm_plant_accel, copy_arm
+from ..models.arms import arm_hand, arm_plant_accel, make_arm_data
 from ..models.environment import Environment, contact_force
 from ..models.operator import Operator, hand_force
 from .base import register_plant
@@ -43,10 +43,11 @@ the ``load`` on the tip (an :data:`~teledelay.models.operator.Operator` or an
 for the wall), the control period ``dt`` (s) and the RK4 steps per period."""
 
 RigidArmData = namedtuple("RigidArmData", ["y", "tau", "x", "xd", "J", "f", "k1", "k2", "k3",
-                                           "k4", "ytmp"])
+                                           "k4", "ytmp", "arm"])
 RigidArmData.__doc__ = """One user's state of a rigid arm: ``y = [q, qd]`` (2n,), the held
 torque ``tau`` (n,), and scratch: the tip's ``x``, ``xd``, Jacobian ``J`` (l, n) and load
-force ``f`` of the last evaluation, the RK4 stages."""
+force ``f`` of the last evaluation, the RK4 stages, and ``arm``, this plant's data of
+the arm model (:func:`~teledelay.models.arms.make_arm_data`)."""
 
 RigidArm = namedtuple("RigidArm", ["model", "data"])
 RigidArm.__doc__ = "A rigid-arm plant: its :data:`RigidArmModel` and :data:`RigidArmData`."
@@ -55,8 +56,7 @@ RigidArm.__doc__ = "A rigid-arm plant: its :data:`RigidArmModel` and :data:`Rigi
 def make_rigid_arm(model, q0, qd0=None):
     """A plant of ``model`` at rest at ``q0`` (or moving at ``qd0``), with its own data.
 
-    The arm's model is copied (:func:`~teledelay.models.arms.copy_arm`: its scratch is
-    the user's), the constants are shared.
+    The model is shared; the data, the arm's among it, are the plant's own.
     """
     q0 = np.asarray(q0, dtype=np.float64)
     n = q0.shape[0]
@@ -64,8 +64,8 @@ def make_rigid_arm(model, q0, qd0=None):
     y = np.concatenate([q0, np.zeros(n) if qd0 is None else np.asarray(qd0, dtype=np.float64)])
     z = np.zeros
     data = RigidArmData(y, z(n), z(l), z(l), z((l, n)), z(l), z(2 * n), z(2 * n), z(2 * n),
-                        z(2 * n), z(2 * n))
-    return RigidArm(model._replace(arm=copy_arm(model.arm)), data)
+                        z(2 * n), z(2 * n), make_arm_data(model.arm))
+    return RigidArm(model, data)
 
 
 # --------------------------------------------------------------------------- the load
@@ -99,11 +99,11 @@ def rigid_derivative(m, d, t, y, dy):
     n = d.tau.shape[0]
     q = y[:n]
     qd = y[n:]
-    arm_hand(m.arm, m.x0, q, qd, d.x, d.xd, d.J)
+    arm_hand(m.arm, d.arm, m.x0, q, qd, d.x, d.xd, d.J)
     load_force(m.load, t, d.x, d.xd, d.f)
     for i in range(n):
         dy[i] = qd[i]
-    arm_plant_accel(m.arm, m.theta, q, qd, d.tau, m.sign, d.f, d.J, dy[n:])
+    arm_plant_accel(m.arm, d.arm, m.theta, q, qd, d.tau, m.sign, d.f, d.J, dy[n:])
 
 
 @kernel
@@ -131,7 +131,7 @@ def rigid_sense(p, t, meas, x, xd):
     m, d = p.model, p.data
     n = d.tau.shape[0]
     y = d.y
-    arm_hand(m.arm, m.x0, y[:n], y[n:], d.x, d.xd, d.J)
+    arm_hand(m.arm, d.arm, m.x0, y[:n], y[n:], d.x, d.xd, d.J)
     load_force(m.load, t, d.x, d.xd, d.f)
     for i in range(n):
         meas.q[i] = y[i]
@@ -150,7 +150,7 @@ def rigid_command(p, tau, meas):
     n = d.tau.shape[0]
     for i in range(n):
         d.tau[i] = tau[i]
-    arm_plant_accel(m.arm, m.theta, d.y[:n], d.y[n:], d.tau, m.sign, d.f, d.J, meas.qdd)
+    arm_plant_accel(m.arm, d.arm, m.theta, d.y[:n], d.y[n:], d.tau, m.sign, d.f, d.J, meas.qdd)
 
 
 @kernel

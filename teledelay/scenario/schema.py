@@ -12,8 +12,11 @@ import pathlib
 
 from ..channel.models import CHANNEL_MODELS, VARYING_SHAPES
 from ..keys import Key
+from ..models.arms import ARM_TYPES
 from ..models.environment import MODELS as ENVIRONMENT_MODELS
 from ..models.operator import REFERENCES
+from ..models.two_link_type import START as TWO_LINK_START
+from ..models.two_link_type import WORKSPACE_MARGIN
 
 __all__ = ["SECTIONS", "TOP_LEVEL", "BUILTINS", "BUILTIN_DIR", "MAX_SAMPLES", "MAX_DELAY",
            "MAX_DELAY_SAMPLES", "MAX_SEED", "WORKSPACE_MARGIN", "ARM_MODELS", "TASKS",
@@ -27,8 +30,6 @@ MAX_DELAY_SAMPLES = 1_000_000  # round trip, in samples: the predictor's window
 
 MAX_SEED = 2**63 - 1  # seeds are stored as 64-bit integers (sweep tables)
 
-WORKSPACE_MARGIN = 0.05  # keep hand positions 5 % of the reach away from singular boundaries
-
 
 _POSITIVE = dict(low=0.0, low_open=True)
 
@@ -37,11 +38,10 @@ _VARYING = ("model", ("varying",))
 
 
 
-ARM_MODELS = ("two-link", "urdf")
+ARM_MODELS = tuple(ARM_TYPES)
 TASKS = ("xy", "xyz")
 _TWO_LINK = ("model", ("two-link",))
 _URDF = ("model", ("urdf",))
-TWO_LINK_START = [-0.1, 0.25]
 
 
 def _arm_keys():
