@@ -31,14 +31,17 @@ terminal, with what it compiles and how long it took (:func:`announce_compilatio
 """
 
 import ast
+import atexit
 import functools
 import hashlib
+import json
 import os
 import pathlib
 import pickle
 import re
 import shutil
 import sys
+import tempfile
 import time
 
 import numba
@@ -71,40 +74,97 @@ def _modules():
     return {_module_name(p): p for p in sorted(_PACKAGE.rglob("*.py"))}
 
 
-def _resolve(current, node):
-    """Package modules named by one ``import`` / ``from ... import`` statement."""
+def _resolve(current, statement):
+    """Package modules named by one import statement (:func:`_statements`)."""
     mods = _modules()
     package = current if mods[current].name == "__init__.py" else current.rpartition(".")[0]
-    out = []
-    if isinstance(node, ast.Import):
-        out = [a.name for a in node.names]
-    elif isinstance(node, ast.ImportFrom):
-        if node.level:
+    is_from, level, module, names = statement
+    if not is_from:
+        out = list(names)
+    else:
+        if level:
             base = package.split(".")
-            base = base[:len(base) - (node.level - 1)]
-            prefix = ".".join(base + ([node.module] if node.module else []))
+            base = base[:len(base) - (level - 1)]
+            prefix = ".".join(base + ([module] if module else []))
         else:
-            prefix = node.module or ""
+            prefix = module or ""
         # a submodule (``from . import gains``) is that module, not its package: the
         # package's __init__ (which may import every sibling) only when a name of its
         # own is imported (``from .controllers import half_step``)
-        out = [f"{prefix}.{a.name}" if f"{prefix}.{a.name}" in mods else prefix
-               for a in node.names]
+        out = [f"{prefix}.{a}" if f"{prefix}.{a}" in mods else prefix for a in names]
     return [m for m in out if m in mods]
+
+
+def _parse_statements(source):
+    """The module-level import statements of a source, as ``(is_from, level, module,
+    names)``: a kernel can only call what its module's globals hold, while imports
+    inside functions serve plain Python code."""
+    found = []
+    todo = list(ast.parse(source).body)
+    while todo:
+        node = todo.pop()
+        if isinstance(node, ast.Import):
+            found.append((False, 0, None, [a.name for a in node.names]))
+        elif isinstance(node, ast.ImportFrom):
+            found.append((True, node.level, node.module, [a.name for a in node.names]))
+        elif isinstance(node, (ast.If, ast.Try, ast.With, ast.ExceptHandler)):
+            todo.extend(ast.iter_child_nodes(node))
+    return found
+
+
+_STATEMENTS_FILE = "imports.json"  # in the cache folder: the statements by source digest
+
+
+@functools.lru_cache(maxsize=None)
+def _known_statements():
+    """``{source digest: statements}`` kept from earlier processes (parsing the package's
+    sources cost a tenth of a second at every start), and whether it changed."""
+    table = {}
+    if cache_dir is not None:
+        try:
+            table = json.loads((pathlib.Path(cache_dir) / _STATEMENTS_FILE).read_text())
+        except (OSError, ValueError):
+            table = {}
+        if not isinstance(table, dict):
+            table = {}
+    return table, [False]
+
+
+def _save_statements():
+    table, changed = _known_statements()
+    if not changed[0] or cache_dir is None:
+        return
+    target = pathlib.Path(cache_dir) / _STATEMENTS_FILE
+    try:  # another process may write it too: whole files only, the last one stays
+        fd, tmp = tempfile.mkstemp(dir=cache_dir, prefix=".imports-", suffix=".json")
+        with os.fdopen(fd, "w") as fh:
+            json.dump(table, fh)
+        os.replace(tmp, target)
+    except OSError:
+        pass
+
+
+def _statements(module):
+    source = _source(module)
+    digest = hashlib.sha256(source).hexdigest()[:32]
+    table, changed = _known_statements()
+    found = table.get(digest)
+    if not isinstance(found, list):
+        found = _parse_statements(source)
+        if len(table) > 4096:  # the digests of long-gone versions
+            table.clear()
+        table[digest] = found
+        if not changed[0]:
+            atexit.register(_save_statements)
+        changed[0] = True
+    return [(bool(f), int(level), m, list(names)) for f, level, m, names in found]
 
 
 @functools.lru_cache(maxsize=None)
 def _imports(module):
     found = set()
-    # module-level imports only: a kernel can only call what its module's globals hold,
-    # while imports inside functions serve plain Python code
-    todo = list(ast.parse(_source(module)).body)
-    while todo:
-        node = todo.pop()
-        if isinstance(node, (ast.Import, ast.ImportFrom)):
-            found.update(_resolve(module, node))
-        elif isinstance(node, (ast.If, ast.Try, ast.With, ast.ExceptHandler)):
-            todo.extend(ast.iter_child_nodes(node))
+    for statement in _statements(module):
+        found.update(_resolve(module, statement))
     # (the package __init__ files that run on import are not followed: what a kernel's
     # machine code depends on is the functions it calls, named by its own imports)
     found.discard(module)

@@ -112,16 +112,19 @@ def _warn(results):
 
 def _cmd_run(args):
     from .batch import simulate_many
+    from .plot_process import Plotter
     from .result import write_run
     from .scenario import load_scenario, scenario_label
 
-    scenario = load_scenario(args.scenario, controller=args.controller, overrides=args.set)
-    _note_slow([scenario])
-    out = _check_out(_given(args.out) or pathlib.Path("runs") / (
-        f"{scenario_label(scenario)}-{scenario['controller']['name']}-{_timestamp()}"))
-    (result,) = simulate_many([{"scenario": scenario}])
-    _warn([result])
-    write_run(result, out)
+    with Plotter() as plotter:  # matplotlib loads in a second process meanwhile
+        scenario = load_scenario(args.scenario, controller=args.controller,
+                                 overrides=args.set)
+        _note_slow([scenario])
+        out = _check_out(_given(args.out) or pathlib.Path("runs") / (
+            f"{scenario_label(scenario)}-{scenario['controller']['name']}-{_timestamp()}"))
+        (result,) = simulate_many([{"scenario": scenario}])
+        _warn([result])
+        write_run(result, out, plotter=plotter)
     _print_metrics(result.metrics)
     print(f"wrote {out}/ (trace.csv, metrics.json, scenario.toml, plot.png)")
     return 0
@@ -620,5 +623,19 @@ def main(argv=None):
         return 0
 
 
+def console(argv=None):
+    """The ``teledelay`` program: :func:`main`, then the objects it made are left to the
+    process's end. The interpreter's exit otherwise runs the cycle collector over every
+    object numba and the run made, 0.4 s of each command on a 2-core machine; frozen
+    (``gc.freeze``), they are freed by the exit itself. A program that calls
+    :func:`main` itself (the tests do) keeps its collector as it was."""
+    import gc
+
+    try:
+        return main(argv)
+    finally:
+        gc.freeze()
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(console())

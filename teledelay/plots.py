@@ -123,11 +123,39 @@ def _run_title(res):
             f"{sc['delay']['backward']:g} s, T = {sc['simulation']['dt'] * 1e3:g} ms")
 
 
+RUN_LAYOUT = dict(left=0.12, right=0.98, top=0.954, bottom=0.078, hspace=0.12)
+"""The margins of :func:`run_figure`: the envelope of what ``tight_layout`` gave for
+every shipped scenario (left 0.101 to 0.117, hspace 0.097 to 0.118)."""
+
+_FIXED_TICK_CHARS = 6  # the longest y tick label RUN_LAYOUT's left margin holds
+
+
+def _fits_run_layout(axes):
+    """Whether every y tick label is short and no axis has an offset or a multiplier
+    above it: then :data:`RUN_LAYOUT` holds the labels. Read from the formatters, without
+    drawing anything (measuring the drawn labels is what makes ``tight_layout`` cost as
+    much as drawing the figure)."""
+    for ax in axes:
+        formatter = ax.yaxis.get_major_formatter()
+        lo, hi = ax.get_ylim()
+        locs = [v for v in ax.get_yticks() if min(lo, hi) <= v <= max(lo, hi)]
+        labels = formatter.format_ticks(locs)
+        if any(len(label) > _FIXED_TICK_CHARS for label in labels):
+            return False
+        if getattr(formatter, "get_offset", lambda: "")():
+            return False
+    return True
+
+
 def run_figure(res):
-    """The figure of :func:`plot_run` (the caller closes it)."""
+    """The figure of :func:`plot_run` (the caller closes it): laid out by
+    :data:`RUN_LAYOUT` when its labels fit there, else by ``tight_layout``."""
     fig, axes = plt.subplots(3, 1, figsize=(7.5, 7.5), sharex=True)
     _panel_column(axes, res, _run_title(res))
-    fig.tight_layout()
+    if _fits_run_layout(axes):
+        fig.subplots_adjust(**RUN_LAYOUT)
+    else:
+        fig.tight_layout()
     return fig
 
 

@@ -113,28 +113,43 @@ def check_output_folder(path, files=RUN_FILES, where="--out"):
     return p
 
 
+_CSV_BLOCK_ROWS = 4096  # rows formatted at once: the memory of a long run's text stays bounded
+
+
 def write_trace_csv(result, path):
     columns = list(result.trace)
     data = np.column_stack([result.trace[c] for c in columns]) if columns else np.zeros((0, 0))
 
-    def writer(fh):
+    def writer(fh):  # as np.savetxt(fmt="%.10g") writes it, one formatting call a block
         fh.write(",".join(columns) + "\n")
-        np.savetxt(fh, data, delimiter=",", fmt="%.10g")
+        if data.size:
+            row = ",".join(["%.10g"] * data.shape[1]) + "\n"
+            for start in range(0, data.shape[0], _CSV_BLOCK_ROWS):
+                block = data[start:start + _CSV_BLOCK_ROWS]
+                fh.write((row * block.shape[0]) % tuple(block.ravel().tolist()))
 
     atomic_write(path, writer)
 
 
-def write_run(result, out_dir, plot=True):
-    """Write ``trace.csv``, ``metrics.json``, ``scenario.toml`` and ``plot.png``."""
+def write_run(result, out_dir, plot=True, plotter=None):
+    """Write ``trace.csv``, ``metrics.json``, ``scenario.toml`` and ``plot.png``.
+
+    ``plotter``: a :class:`~teledelay.plot_process.Plotter` to draw the figure with
+    (``teledelay run``'s, started before the run), while the other files are written.
+    """
     from .scenario import to_toml
 
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if plot and plotter is not None:
+        plotter.draw(result, out / "plot.png")
     write_trace_csv(result, out / "trace.csv")
     atomic_write(out / "metrics.json",
                   lambda fh: fh.write(json.dumps(result.metrics, indent=2) + "\n"))
     atomic_write(out / "scenario.toml", lambda fh: fh.write(to_toml(result.scenario)))
-    if plot:
+    if plot and plotter is not None:
+        plotter.wait()
+    elif plot:
         from .plots import plot_run
 
         plot_run(result, out / "plot.png")
