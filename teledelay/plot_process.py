@@ -10,6 +10,8 @@ Linux, a process with other threads running), and when the second process has go
 """
 
 import multiprocessing
+import os
+import signal
 import sys
 import threading
 
@@ -34,7 +36,13 @@ class Plotter:
             ours, theirs = ctx.Pipe()
             proc = ctx.Process(target=_serve, args=(theirs, ours), daemon=True,
                                name="teledelay-plot")
-            proc.start()
+            # the child is born with SIGTERM held until its handler is set (_serve), so
+            # that close() ends it cleanly however soon it comes
+            held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
+            try:
+                proc.start()
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, held)
         except (OSError, ValueError):
             return
         theirs.close()
@@ -70,18 +78,24 @@ class Plotter:
             error = self._conn.recv()
         except (OSError, EOFError):
             error = RuntimeError(f"the process drawing {path} ended before it was written")
-        self.close()
+        self._end(finished=True)  # it replied: let it exit by itself
         if error is not None:
             raise error
 
     def close(self):
-        """End the second process (nothing pending is drawn)."""
+        """End the second process (nothing pending is drawn): at once, without waiting
+        for it to finish importing matplotlib (a run refused at its first key)."""
+        self._end(finished=False)
+
+    def _end(self, finished):
         if self._conn is not None:
             self._conn.close()
         if self._proc is not None:
+            if not finished:
+                self._proc.terminate()
             self._proc.join(timeout=5.0)
             if self._proc.is_alive():
-                self._proc.terminate()
+                self._proc.kill()
         self._conn = self._proc = None
 
     def __enter__(self):
@@ -117,6 +131,9 @@ def _warm_up():
 
 def _serve(conn, parent_end):
     parent_end.close()
+    # ended by close() while it may still be importing: a clean exit, nothing half-written
+    signal.signal(signal.SIGTERM, lambda *_: os._exit(0))
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
     try:  # the package's own modules are the parent's, already imported: matplotlib
         from .plots import plot_run
     except BaseException as exc:  # reported at the request, as drawing in-process would
