@@ -31,7 +31,7 @@ class ArmType:
     Attributes
     ----------
     name : the scenario's ``[master]`` / ``[slave]`` ``model``
-    model_class, data_class : the named tuples of its kernel model and of one user's data
+    model_class : the named tuple of its kernel model (its data's: what ``make_data`` makes)
     kernels : ``{name: kernel}`` for every name of :data:`KERNELS`, each taking
         ``(model, data, ...)`` as the protocol's function of that name
     make_data : ``model -> data``, a user's fresh scratch
@@ -49,7 +49,6 @@ class ArmType:
 
     name: str
     model_class: type
-    data_class: type
     kernels: dict
     make_data: Callable
     dimensions: Callable

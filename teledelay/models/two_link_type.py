@@ -168,7 +168,7 @@ def _setup(section, mass_scale, gravity):
 
 
 TWO_LINK = ArmType(
-    name="two-link", model_class=PlanarTwoLink, data_class=TwoLinkData,
+    name="two-link", model_class=PlanarTwoLink,
     kernels={"hand": _hand, "kinematics": _kinematics, "drift": _drift,
              "regressor": _regressor, "mass_matrix": _mass_matrix,
              "plant_accel": _plant_accel},

@@ -239,7 +239,7 @@ def _setup(section, mass_scale, gravity):
 
 
 URDF = ArmType(
-    name="urdf", model_class=Chain, data_class=ChainData,
+    name="urdf", model_class=Chain,
     kernels={"hand": _hand, "kinematics": _kinematics, "drift": _drift,
              "regressor": _regressor, "mass_matrix": _mass_matrix,
              "plant_accel": _plant_accel},

@@ -159,7 +159,8 @@ from .base import register_engine, register_plant
 __all__ = ["MujocoSlaveArm", "MujocoArm", "MujocoURDFArm", "MujocoSlave", "MujocoPlant",
            "MujocoTwoLink", "slave_mjcf", "chain_mjcf", "wall_geom", "wall_solref",
            "rendered_wall", "mujoco_device", "mujoco_plant", "mujoco_two_link",
-           "make_mujoco_plant", "check_slave", "check_urdf_slave", "check_slave_arm", "require_mujoco",
+           "make_mujoco_plant", "check_slave", "check_urdf_slave", "check_slave_arm",
+           "require_mujoco",
            "to_absolute", "to_relative", "IMPEDANCE", "TIP_RADIUS", "INTEGRATOR", "INTEGRATORS",
            "ROD_AXIAL_INERTIA", "MJ_MINVAL"]
 
@@ -878,7 +879,8 @@ def mujoco_plant(device, arm=None, x0=None):
                        address("mj_RungeKutta" if rk4 else "mj_implicit"), rk4,
                        np.uint64(device.model._address), np.uint64(d._address),
                        int(device.substeps), d.qpos, d.qvel, d.qacc, d.qfrc_applied,
-                       d.qfrc_constraint, arm, make_arm_data(arm), x0, np.zeros(n), np.zeros(n), np.zeros((l, n)),
+                       d.qfrc_constraint, arm, make_arm_data(arm), x0, np.zeros(n),
+                       np.zeros(n), np.zeros((l, n)),
                        np.ascontiguousarray(device.amap),
                        np.ascontiguousarray(device.amap_inverse.T), np.zeros(n),
                        np.zeros((l, l + 1)))

@@ -33,11 +33,10 @@ def task_dimension(section):
     return arm_type(section["model"]).task_dimension(section)
 
 
-def _default_gravity(sc):
+def _default_gravity(planar):
     """Down is -y in the plane of a planar arm (the two-link arm of eq. (59)), -z for
     spatial arms; a planar arm beside a spatial one keeps its plane's -y, in three
-    components."""
-    planar = [ARM_TYPES[sc[arm]["model"]].planar for arm in ("master", "slave")]
+    components. ``planar``: whether each arm's type is planar."""
     if all(planar):
         return [0.0, -9.81]
     return [0.0, -9.81, 0.0] if any(planar) else [0.0, 0.0, -9.81]
@@ -50,9 +49,10 @@ def resolve_arms(sc, folder=None):
     the scenario file is, for files given relative to it.
     """
     sim = sc["simulation"]
-    planar = all(ARM_TYPES[sc[arm]["model"]].planar for arm in ("master", "slave"))
+    each_planar = [ARM_TYPES[sc[arm]["model"]].planar for arm in ("master", "slave")]
+    planar = all(each_planar)
     if sim["gravity"] is None:
-        sim["gravity"] = _default_gravity(sc)
+        sim["gravity"] = _default_gravity(each_planar)
     want = 2 if planar else 3
     if len(sim["gravity"]) != want:
         raise ScenarioError(
