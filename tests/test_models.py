@@ -5,7 +5,7 @@ import pytest
 
 import teledelay
 from teledelay.models.environment import contact_force, make_environment
-from teledelay.models.operator import hand_force, hand_reference, make_operator
+from teledelay.models.operator import hand_force, hand_reference, make_operator, waypoint_rows
 
 
 def ref(op, t):
@@ -24,6 +24,36 @@ def test_reference_velocity_is_the_derivative_of_its_position(kind):
         x2, _ = ref(op, t + h)
         _, xd = ref(op, t)
         np.testing.assert_allclose(xd, (x2 - x1) / (2 * h), atol=1e-6)
+
+
+@pytest.mark.parametrize("rows", [
+    [[0.5, 0.0, 0.0], [1.0, 0.1, 0.05], [2.5, 0.15, -0.02]],
+    [[0.0, 0.01, 0.02, 0.03], [1.0, 0.1, 0.05, -0.1], [3.0, -0.2, 0.0, 0.4]],
+])
+def test_waypoints_pass_through_their_rows_and_hold_outside_them(rows):
+    # the rows are kept one after the other in one flat array: each axis must read its
+    # own column of its own row, in a 2-D and a 3-D task
+    rows = np.array(rows)
+    l = rows.shape[1] - 1
+    op = make_operator(5.0, 0.7, [0.0] * l, "waypoints", waypoints=rows)
+    np.testing.assert_array_equal(waypoint_rows(op), rows)
+
+    def at(t):
+        x, xd = np.zeros(l), np.zeros(l)
+        hand_reference(op, t, x, xd)
+        return x, xd
+
+    for r in range(len(rows)):
+        np.testing.assert_allclose(at(rows[r, 0])[0], rows[r, 1:], atol=1e-15)
+    for r in range(len(rows) - 1):
+        mid = 0.5 * (rows[r, 0] + rows[r + 1, 0])
+        x, xd = at(mid)
+        np.testing.assert_allclose(x, 0.5 * (rows[r, 1:] + rows[r + 1, 1:]), atol=1e-15)
+        np.testing.assert_allclose(xd, (rows[r + 1, 1:] - rows[r, 1:])
+                                   / (rows[r + 1, 0] - rows[r, 0]), atol=1e-12)
+    assert np.array_equal(at(rows[0, 0] - 0.3)[0], rows[0, 1:])
+    assert np.array_equal(at(rows[-1, 0] + 5.0)[0], rows[-1, 1:])
+    assert not at(rows[-1, 0] + 5.0)[1].any()
 
 
 def test_step_ramp_smooth_reach_the_target():

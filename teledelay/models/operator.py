@@ -36,7 +36,7 @@ import numpy as np
 from .._jit import inline_kernel, kernel
 
 __all__ = ["Operator", "REFERENCES", "make_operator", "operator_from_section", "hand_reference",
-           "hand_reference_axis", "hand_force", "reference_extremes"]
+           "hand_reference_axis", "hand_force", "reference_extremes", "waypoint_rows"]
 
 REFERENCES = ("step", "ramp", "smooth", "sine", "waypoints", "none")
 _STEP, _RAMP, _SMOOTH, _SINE, _WAYPOINTS, _NONE = range(len(REFERENCES))
@@ -48,8 +48,9 @@ Operator = namedtuple(
 )
 Operator.__doc__ = """Parameters of the PD hand (plain floats, tuples and arrays, see the module).
 
-``target`` and ``alpha0`` have one entry per task coordinate (2 or 3); ``waypoints`` rows
-are ``[t, x, y]`` or ``[t, x, y, z]``."""
+``target`` and ``alpha0`` have one entry per task coordinate (2 or 3); ``waypoints`` holds
+the rows ``[t, x, y]`` or ``[t, x, y, z]`` one after the other, in one flat array
+(:func:`waypoint_rows` gives them as a table)."""
 
 
 def make_operator(kh, bh, target, reference="step", alpha0=None, onset=0.0,
@@ -64,9 +65,18 @@ def make_operator(kh, bh, target, reference="step", alpha0=None, onset=0.0,
         raise ValueError(f"alpha0 has {len(alpha0)} entries for a task of {l}")
     wp = np.zeros((1, 1 + l)) if waypoints is None or len(waypoints) == 0 else np.asarray(
         waypoints, dtype=np.float64).reshape(-1, 1 + l)
-    # vectors as tuples of floats (read at every RK4 stage), the waypoints as an array
+    # Vectors as tuples of floats (read at every RK4 stage), the waypoints as one flat
+    # array: the plant's model, which holds the operator, is handed by value to its
+    # kernels, and a two-dimensional array in it made one master RK4 step 2.7 times
+    # slower than the slave's (490 ns against 180 ns, compiled; a flat one: 180 ns).
     return Operator(float(kh), float(bh), alpha0, REFERENCES.index(reference), target,
-                    float(onset), float(rise_time), float(frequency), np.ascontiguousarray(wp))
+                    float(onset), float(rise_time), float(frequency),
+                    np.ascontiguousarray(wp).ravel())
+
+
+def waypoint_rows(op):
+    """The operator's waypoints as a table, one row ``[t, x, y(, z)]`` each (a view)."""
+    return op.waypoints.reshape(-1, 1 + len(op.target))
 
 
 def operator_from_section(section):
@@ -115,17 +125,20 @@ def _shape(op, t):
 def hand_reference_axis(op, t, i):
     """The operator's intended position and velocity along task axis ``i`` at ``t``."""
     if op.reference == _WAYPOINTS:
-        w = op.waypoints
-        n = w.shape[0]
-        if t <= w[0, 0]:
-            return w[0, 1 + i], 0.0
+        w = op.waypoints  # rows [t, x, y(, z)], one after the other
+        width = 1 + len(op.target)
+        n = w.shape[0] // width
+        if t <= w[0]:
+            return w[1 + i], 0.0
         for r in range(n - 1):
-            if t < w[r + 1, 0]:
-                span = w[r + 1, 0] - w[r, 0]
-                a = (t - w[r, 0]) / span
-                v = (w[r + 1, 1 + i] - w[r, 1 + i]) / span
-                return w[r, 1 + i] + a * span * v, v
-        return w[n - 1, 1 + i], 0.0
+            a0 = r * width  # row r, then row r + 1
+            a1 = a0 + width
+            if t < w[a1]:
+                span = w[a1] - w[a0]
+                a = (t - w[a0]) / span
+                v = (w[a1 + 1 + i] - w[a0 + 1 + i]) / span
+                return w[a0 + 1 + i] + a * span * v, v
+        return w[(n - 1) * width + 1 + i], 0.0
     shape, rate = _shape(op, t)
     return op.target[i] * shape, op.target[i] * rate
 
@@ -165,7 +178,7 @@ def reference_extremes(op, duration, samples=2001):
     xd = np.empty(l)
     times = np.linspace(0.0, duration, samples)
     if op.reference == _WAYPOINTS:
-        times = np.concatenate([times, op.waypoints[:, 0]])
+        times = np.concatenate([times, waypoint_rows(op)[:, 0]])
     pts = np.empty((times.size, l))
     for i, t in enumerate(times):
         hand_reference(op, float(t), x, xd)
