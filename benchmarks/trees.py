@@ -7,7 +7,10 @@ REV``). Each round runs one fresh process per tree, the order alternating from r
 round, so that a machine that speeds up or slows down during the measurement moves both
 trees alike. A CASE is ``SCENARIO:CONTROLLER:DURATION`` (seconds simulated); each
 process runs it once to load or compile its loop, then ``--repeats`` times, and reports
-the best loop wall time (``metrics["wall_time"]``) per control sample, in µs.
+the best loop wall time (``metrics["wall_time"]``) per control sample, in µs. A CASE
+``step:CONTROLLER:SIDE`` (``master`` or ``slave``) reports instead the median cost of one
+``step`` of that half of paper-fig4 called from Python, in µs, over ``2000 repeats``
+calls.
 
 Each tree compiles into a compile cache of its own (``--cache``, default a folder per
 tree under the system's temporary folder, kept between invocations): the first
@@ -30,12 +33,35 @@ DEFAULT_CASES = ["paper-fig4:adaptive:20", "paper-fig4:pd-damping:20",
                  "paper-fig4:position-force:20", "planar-3link:pd-damping:3"]
 
 WORKER = r"""
-import json, sys
+import json, sys, time
+import numpy as np
 import teledelay
+
+
+def step_cost(controller, side, calls):
+    # the median cost of one step of a half called from Python, in µs (bench.py's way)
+    q0 = teledelay.TwoLinkArm().inverse_kinematics([-0.1, 0.25])
+    z = np.zeros(2)
+    master, slave = teledelay.controller_halves("paper-fig4", controller=controller)
+    half, other = (master, slave) if side == "master" else (slave, master)
+    meas = teledelay.Measurements(q0, z, z, z, other.rest_packet, -1)
+    for _ in range(500):
+        half.step(meas)
+    ns = np.empty(calls)
+    for i in range(calls):
+        t0 = time.perf_counter_ns()
+        half.step(meas)
+        ns[i] = time.perf_counter_ns() - t0
+    return float(np.median(ns)) / 1e3
+
+
 repeats = int(sys.argv[1])
 out = {}
 for case in sys.argv[2:]:
     scenario, controller, duration = case.split(":")
+    if scenario == "step":
+        out[case] = step_cost(controller, duration, 2000 * repeats)
+        continue
     overrides = {"simulation.duration": float(duration)}
     samples = teledelay.simulate(scenario, controller=controller,
                                  overrides=overrides).trace["t"].shape[0]
@@ -77,6 +103,8 @@ def main(argv=None):
     for case in args.cases:
         if len(case.split(":")) != 3:
             parser.error(f"{case}: a case is SCENARIO:CONTROLLER:DURATION")
+        if case.startswith("step:") and case.split(":")[2] not in ("master", "slave"):
+            parser.error(f"{case}: a step case is step:CONTROLLER:master or :slave")
     if args.rounds < 1 or args.repeats < 1:
         parser.error("--rounds and --repeats must be at least 1")
     trees = {"before": args.before.resolve(), "after": args.after.resolve()}
@@ -88,7 +116,7 @@ def main(argv=None):
                                       args.repeats, args.cases))
         print(f"round {r + 1} of {args.rounds} done", file=sys.stderr)
     print(f"\nbest loop wall time per control sample (µs), {args.rounds} rounds, "
-          f"best of {args.repeats} each\n")
+          f"best of {args.repeats} each (step: median µs per call)\n")
     print("| case | before | after |\n|---|---|---|")
     for case in args.cases:
         cells = []
