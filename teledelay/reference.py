@@ -30,6 +30,7 @@ import numpy as np
 from .controllers.adaptive import design_for, filter_coefficient
 from .controllers.fictitious import slave_model_matrix
 from .models.operator import REFERENCES
+from .recording import load_recording
 from .simulation import TRACE_COLUMNS
 
 __all__ = ["run_reference", "check_reference", "REFERENCE_CONTROLLERS"]
@@ -133,8 +134,15 @@ def _hand_reference(op, t):
     tau = t - op["onset"]
     if kind == "none":
         return np.zeros(2), np.zeros(2)
-    if kind == "waypoints":
+    if kind == "recorded":
+        w = op["rows"]
+        if op["interpolation"] == "hold":  # the row in effect since its time
+            r = int(np.searchsorted(w[:, 0], t, side="left")) - 1  # just after its time
+            return w[max(r, 0), 1:].copy(), np.zeros(2)
+        kind = "waypoints"  # "linear": read as waypoints are
+    else:
         w = np.asarray(op["waypoints"], dtype=float)
+    if kind == "waypoints":
         if t <= w[0, 0]:
             return w[0, 1:].copy(), np.zeros(2)
         for i in range(len(w) - 1):
@@ -167,6 +175,8 @@ class _Plant:
         self.master = _Arm(setup.master)
         self.slave = _Arm(setup.slave)
         self.op = dict(scenario["operator"])
+        if self.op["reference"] == "recorded":
+            self.op["rows"] = load_recording(self.op["file"], 2)
         self.op["reference"] = REFERENCES.index(self.op["reference"])
         self.env = scenario["environment"]
 

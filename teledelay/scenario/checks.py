@@ -4,9 +4,11 @@ import copy
 import functools
 import json
 import math
+import os
 
 from ..keys import ScenarioError
 from ..models.operator import operator_from_section, reference_extremes
+from ..recording import load_recording, resolve_path
 from .arms import check_reach, resolve_arms
 from .schema import MAX_DELAY_SAMPLES, MAX_SAMPLES
 
@@ -52,9 +54,23 @@ def sample_count(simulation):
     return max(1, int(math.floor(ratio)))
 
 
+def _check_recording(op, folder, l):
+    """Resolve ``operator.file`` to an absolute path and check the recording there;
+    returns what identifies the version read (its size and modification time)."""
+    if not op["file"]:
+        raise ScenarioError("operator.file: the recorded reference needs a recording, a "
+                            "CSV file t,x,y (or t,x,y,z): the operator.csv of a console "
+                            "session")
+    op["file"] = resolve_path(op["file"], folder)
+    load_recording(op["file"], l)
+    st = os.stat(op["file"])
+    return st.st_size, st.st_mtime_ns
+
+
 @functools.lru_cache(maxsize=256)
-def _reference_points(operator_json, duration):
-    """Every hand position the reference asks for (cached: sweeps validate many runs)."""
+def _reference_points(operator_json, duration, stamp=None):
+    """Every hand position the reference asks for (cached: sweeps validate many runs;
+    ``stamp``: the version of a recording the operator reads)."""
     operator = operator_from_section(json.loads(operator_json))
     return [tuple(p) for p in reference_extremes(operator, duration)]
 
@@ -116,7 +132,11 @@ def cross_checks(sc, folder=None):
             raise ScenarioError("operator.waypoints: times must be >= 0")
         if any(b <= a for a, b in zip(times, times[1:])):
             raise ScenarioError("operator.waypoints: times must increase strictly")
-    points = _reference_points(json.dumps(op, sort_keys=True), simulation["duration"])
-    key = "operator.waypoints" if op["reference"] == "waypoints" else "operator.target"
+    stamp = None
+    if op["reference"] == "recorded":
+        stamp = _check_recording(op, folder, len(op["target"]))
+    points = _reference_points(json.dumps(op, sort_keys=True), simulation["duration"], stamp)
+    key = {"waypoints": "operator.waypoints",
+           "recorded": "operator.file"}.get(op["reference"], "operator.target")
     check_reach(sc, points, key)
 

@@ -14,7 +14,7 @@ from ..channel.models import CHANNEL_MODELS, VARYING_SHAPES
 from ..keys import Key
 from ..models.arms import ARM_TYPES
 from ..models.environment import MODELS as ENVIRONMENT_MODELS
-from ..models.operator import REFERENCES
+from ..models.operator import INTERPOLATIONS, REFERENCES
 from ..models.two_link_type import START as TWO_LINK_START
 from ..models.two_link_type import WORKSPACE_MARGIN
 
@@ -42,6 +42,7 @@ ARM_MODELS = tuple(ARM_TYPES)
 TASKS = ("xy", "xyz")
 _TWO_LINK = ("model", ("two-link",))
 _URDF = ("model", ("urdf",))
+_RECORDED = ("reference", ("recorded",))
 
 
 def _arm_keys():
@@ -135,6 +136,14 @@ SECTIONS = {
         Key("frequency", "float", 0.5, "frequency of the sine reference, Hz", **_POSITIVE),
         Key("waypoints", "table", [], "rows [t, x, y] (or [t, x, y, z]) of the waypoints "
             "reference (s, m, m)", length=(3, 4)),
+        Key("file", "str", "", "the recording the \"recorded\" reference replays: a CSV "
+            "file with the header t,x,y (or t,x,y,z) and one row per instant, s and m from "
+            "the start pose (the operator.csv of a console session); relative to the "
+            "scenario file's folder, else to the working folder", used_when=_RECORDED),
+        Key("interpolation", "str", "hold", "how the recording is read between its rows: "
+            "\"hold\" keeps each row's position until the next row (xd_h = 0), as the "
+            "console applied it; \"linear\" joins the rows as waypoints do",
+            choices=INTERPOLATIONS, used_when=_RECORDED),
     ),
     "environment": (
         Key("model", "str", "wall", "\"wall\": unilateral spring-damper; \"free\": no contact",
