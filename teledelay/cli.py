@@ -8,6 +8,7 @@ with one line naming what is wrong.
 
 import argparse
 import datetime
+import fcntl
 import os
 import pathlib
 import sys
@@ -264,6 +265,21 @@ def _live_watchdog(args, scenario):
     return DEFAULT_WATCHDOG
 
 
+def _check_fd(flag, fd, mode):
+    """Refuse, in one line, a file descriptor that is not open for ``mode``."""
+    if fd is None:
+        return
+    from .keys import ScenarioError
+
+    try:
+        flags = fcntl.fcntl(fd, fcntl.F_GETFL)
+    except (OSError, OverflowError, ValueError):
+        raise ScenarioError(f"{flag}: {fd} is not an open file descriptor") from None
+    if flags & os.O_ACCMODE not in (mode, os.O_RDWR):
+        what = "reading" if mode == os.O_RDONLY else "writing"
+        raise ScenarioError(f"{flag}: {fd} is not open for {what}")
+
+
 def _cmd_station(args):
     from .keys import ScenarioError
     from .live import STATION_FILES
@@ -287,6 +303,12 @@ def _cmd_station(args):
                                 f"({exc.strerror or exc})") from None
     if args.fault_at is not None and args.fault_at < 0:
         raise ScenarioError("--fault-at: must be a sample index, at least 0")
+    for flag, fd, mode in (("--hand-fd", args.hand_fd, os.O_RDONLY),
+                           ("--monitor-fd", args.monitor_fd, os.O_WRONLY)):
+        _check_fd(flag, fd, mode)
+    if args.hand_fd is not None and (args.side != "master" or args.device is not None):
+        raise ScenarioError("--hand-fd: only the master station's simulated arm has the "
+                            "operator's hand" + (" (not with --device)" if args.device else ""))
     sync_timeout = _live_seconds(args.sync_timeout, "--sync-timeout")
     spin = 3e-4
     if args.spin is not None:
@@ -305,14 +327,16 @@ def _cmd_station(args):
     watchdog = _live_watchdog(args, scenario)
     out = _check_out(_given(args.out) or pathlib.Path("runs") / (
         f"station-{args.side}-{scenario_label(scenario)}-{scenario['controller']['name']}-"
-        f"{_timestamp()}"), STATION_FILES)
+        f"{_timestamp()}"), STATION_FILES + (("operator.csv",) if args.hand_fd is not None
+                                              else ()))
     from .live import Station
 
     try:
         station = Station(args.side, scenario, listen, peer, watchdog=watchdog,
                           sync_timeout=sync_timeout, spin=spin, fault_at=args.fault_at,
                           stop=stop, announce=lambda line: print(line, flush=True),
-                          realtime=args.realtime, device=device)
+                          realtime=args.realtime, device=device, hand_fd=args.hand_fd,
+                          monitor_fd=args.monitor_fd)
     except OSError as exc:
         raise ScenarioError(f"--listen: cannot use {args.listen} "
                             f"({exc.strerror or exc})") from None
@@ -554,6 +578,14 @@ def build_parser():
     p.add_argument("--device", metavar="MODULE:CALLABLE",
                    help="the arm to drive: a factory (loop, side) -> teledelay.devices.Device "
                         "(default: the scenario's simulated arm; docs/devices.md)")
+    p.add_argument("--hand-fd", type=int, metavar="FD",
+                   help="master only: read the operator's hand reference from this open file "
+                        "descriptor, a line x,y (or x,y,z) per position, m from the start pose, "
+                        "instead of operator.reference (the console's pointer); the rows are "
+                        "written as operator.csv")
+    p.add_argument("--monitor-fd", type=int, metavar="FD",
+                   help="stream the station's samples as JSON lines to this open file "
+                        "descriptor as it runs, 50 a second")
     p.add_argument("--fault-at", type=int, help=argparse.SUPPRESS)  # test hook: NaN force
     p.set_defaults(func=_cmd_station)
     p = sub.add_parser("live", help="both stations as processes on loopback, in real time")

@@ -137,7 +137,7 @@ def _hand_reference(op, t):
     if kind == "recorded":
         w = op["rows"]
         if op["interpolation"] == "hold":  # the row in effect since its time
-            r = int(np.searchsorted(w[:, 0], t, side="left")) - 1  # just after its time
+            r = int(np.searchsorted(w[:, 0], t, side="right")) - 1
             return w[max(r, 0), 1:].copy(), np.zeros(2)
         kind = "waypoints"  # "linear": read as waypoints are
     else:

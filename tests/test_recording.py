@@ -40,7 +40,7 @@ def test_a_written_recording_reads_back_the_very_numbers(tmp_path):
 
 
 def _hold(rows, t):
-    r = max(int(np.searchsorted(rows[:, 0], t, side="left")) - 1, 0)  # just after its time
+    r = max(int(np.searchsorted(rows[:, 0], t, side="right")) - 1, 0)
     return rows[r, 1:]
 
 
@@ -59,12 +59,12 @@ def test_hold_keeps_each_rows_position_until_the_next_row():
         assert not xd.any()
 
 
-def test_a_held_row_takes_effect_just_after_its_time():
+def test_a_held_row_takes_effect_at_its_time():
     op = make_operator(5.0, 0.7, [0.0, 0.0], "recorded",
                        recording=[[0.0, 0.1, 0.0], [1.0, 0.2, 0.0], [2.0, 0.3, 0.0]])
     x, xd = np.zeros(2), np.zeros(2)
-    for t, want in ((-1.0, 0.1), (0.0, 0.1), (0.5, 0.1), (1.0, 0.1), (1.0 + 1e-9, 0.2),
-                    (2.0, 0.2), (2.5, 0.3)):
+    for t, want in ((-1.0, 0.1), (0.0, 0.1), (0.5, 0.1), (1.0 - 1e-9, 0.1), (1.0, 0.2),
+                    (2.0, 0.3), (2.5, 0.3)):
         hand_reference(op, t, x, xd)
         assert x[0] == want, t
 
@@ -80,13 +80,11 @@ def test_linear_reads_a_recording_as_waypoints_bit_for_bit(csv):
 
 
 def test_hold_replays_a_step_bit_for_bit(tmp_path):
-    # a step at 0.50006 s is the recording [0: 0, 0.50006: target] held: the two differ
-    # at t = 0.50006 s alone (a held row takes effect just after its time), where no
-    # evaluation falls (the RK4 stages are 0.125 ms apart)
+    # a step at 0.5 s is the recording [0: 0, 0.5: target] held
     path = tmp_path / "step.csv"
-    write_recording(path, [[0.0, 0.0, 0.0], [0.50006, 0.2, 0.0]])
+    write_recording(path, [[0.0, 0.0, 0.0], [0.5, 0.2, 0.0]])
     step = teledelay.simulate("paper-fig3", controller="pd-damping", overrides={
-        "operator.reference": "step", "operator.onset": 0.50006, **SHORT})
+        "operator.reference": "step", "operator.onset": 0.5, **SHORT})
     rec = teledelay.simulate("paper-fig3", controller="pd-damping", overrides=recorded(path))
     assert step.metrics["samples"] == rec.metrics["samples"]
     for column in ("xm", "ym", "xs", "fhx", "fhy", "fmx", "fex"):

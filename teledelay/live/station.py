@@ -61,8 +61,11 @@ import signal
 import numpy as np
 
 from ..schedule import STATUS, is_stable
+from ..recording import write_rows
 from .channel import EmulatedChannel
 from .clock import master_sync, now, slave_sync, wait_until
+from .hand import HandInput, LiveHand
+from .monitor import Monitor
 from .wire import BYE, DATA, Endpoint, decode, encode
 
 __all__ = ["Station", "STATION_FILES", "EXIT_FAULT", "EXIT_INTERRUPTED", "DEFAULT_WATCHDOG",
@@ -127,11 +130,20 @@ class Station:
         optional: the arm to drive (default: the one the scenario names,
         :func:`teledelay.devices.make_device`); its joints and task dimension must be the
         scenario's arm's (ValueError otherwise)
+    hand_fd : int, optional
+        The master only, on its simulated arm: a file descriptor the operator's hand
+        reference is read from, a line ``x,y`` (or ``x,y,z``) per position
+        (:class:`.hand.HandInput`); it replaces the scenario's ``operator.reference``,
+        each position held from the sample it is read at (:class:`.hand.LiveHand`), and
+        the rows are written as ``operator.csv``.
+    monitor_fd : int, optional
+        A file descriptor the station's newest samples are streamed to as it runs
+        (:class:`.monitor.Monitor`).
     """
 
     def __init__(self, side, scenario, listen, peer, watchdog=DEFAULT_WATCHDOG,
                  sync_timeout=10.0, spin=3e-4, fault_at=None, stop=None, lead=0.3,
-                 announce=None, realtime=False, device=None):
+                 announce=None, realtime=False, device=None, hand_fd=None, monitor_fd=None):
         from ..devices import open_device
         from ..simulation import build_loop
 
@@ -153,6 +165,17 @@ class Station:
         self.endpoint = Endpoint(listen, peer)
         loop = build_loop(scenario)
         self.loop = loop
+        self.hand = self.hand_input = None
+        if hand_fd is not None:
+            if side != "master":
+                raise ValueError("hand input: only the master station holds the operator's "
+                                 "hand")
+            if device is not None:
+                raise ValueError("hand input: it moves the simulated master's hand; a device "
+                                 "has a hand of its own")
+            self.hand = LiveHand(loop.master_model.load, loop.setup.n_steps, loop.setup.dt)
+            loop.master_model = loop.master_model._replace(load=self.hand.operator)
+            self.hand_input = HandInput(hand_fd, loop.setup.l)
         self.dt = loop.setup.dt
         self.n = loop.setup.n_steps
         self.half = loop.master if side == "master" else loop.slave
@@ -181,6 +204,8 @@ class Station:
         self.columns = ([c for g in self.groups.values() for c in g] + list(self.signals)
                         + ["rx_step", "watchdog"])
         self.rows = np.zeros((self.n, len(self.columns)))
+        self.monitor = (None if monitor_fd is None else
+                        Monitor(monitor_fd, side, self.columns, self.dt))
         self.starts = np.zeros(self.n)
         self.ends = np.zeros(self.n)
         self.latency = np.zeros(self.n + 16)
@@ -349,6 +374,10 @@ class Station:
                     break
                 self._on_datagram(*got)
             t = k * dt
+            if self.hand_input is not None:  # the person's newest position, from t_k on
+                x_h = self.hand_input.poll()
+                if x_h is not None:
+                    self.hand.apply(k, t, x_h)
             # 1. sensors at t_k: the device as the schedule's plant (its accelerometer,
             # or a backward difference of qd where it has none)
             plant_sense(plant, t, meas, x_now, xd_now)
@@ -375,6 +404,7 @@ class Station:
                 dev.hold(self._gravity(q, qd))
                 self._record(row, t, x_now, xd_now, force, None, g, off, q, c_sig, nsig, None,
                              c_rx, stamp, c_wd, 1.0, master)
+                self._watched(k, row)
                 self.k = k + 1
                 self.ends[k] = now()
                 self.status = NON_FINITE
@@ -394,6 +424,7 @@ class Station:
             self.sent += 1
             self._record(row, t, x_now, xd_now, force, f_out, g, off, q, c_sig, nsig,
                          cmd.signals, c_rx, stamp, c_wd, 1.0 if tripped else 0.0, master)
+            self._watched(k, row)
             self.k = k + 1
             # the envelope and the device's limits, on the sample just recorded, before
             # the torque reaches the device
@@ -422,6 +453,8 @@ class Station:
                 dev.command(tau)
             dev.advance(dt)
             self.ends[k] = now()
+        if self.monitor is not None:
+            self.monitor.end(self.status, self.message)
         for _ in range(3):  # a datagram may be lost: said three times
             ep.send(encode(BYE, self.sent, now() + self.offset, np.zeros(0)))
         # the peer's last packets, until it says it is done (a peer that never answered
@@ -435,6 +468,11 @@ class Station:
                     self._on_datagram(*got)
         ep.close()
         return {NON_FINITE: EXIT_FAULT, INTERRUPTED: EXIT_INTERRUPTED}.get(self.status, 0)
+
+    def _watched(self, k, row):
+        """Sample ``k`` to the monitor, if one watches."""
+        if self.monitor is not None:
+            self.monitor.sample(k, now() + self.offset, row)
 
     def _record(self, row, t, x, xd, force, f_out, g, off, q, c_sig, nsig, signals, c_rx,
                 stamp, c_wd, tripped, master):
@@ -496,7 +534,12 @@ class Station:
                 "warm_up_time": self.warm_up_time, "sync_time": self.sync_time,
                 "scheduling": self.scheduling,
                 "watchdog": self.watchdog, "watchdog_trips": int(self.trips),
-                "tripped_samples": int(self.tripped_samples)}
+                "tripped_samples": int(self.tripped_samples),
+                **({} if self.hand is None else {"hand": {
+                    "received": int(self.hand_input.received),
+                    "refused": int(self.hand_input.refused),
+                    "rows": int(self.hand.count)}}),
+                **({} if self.monitor is None else {"monitor": self.monitor.figures()})}
 
     def trace(self):
         """``{column: array}`` of what was recorded."""
@@ -536,4 +579,7 @@ class Station:
         atomic_write(out / "scenario.toml", lambda fh: fh.write(to_toml(self.scenario)))
         atomic_write(out / "loop.json",
                       lambda fh: fh.write(json.dumps(self.loop_figures(), indent=2) + "\n"))
+        if self.hand is not None:
+            rows = self.hand.rows()
+            atomic_write(out / "operator.csv", lambda fh: write_rows(fh, rows))
         return out

@@ -29,9 +29,9 @@ References
 ``recorded``
     a person's recorded hand, the rows ``[t, x, y(, z)]`` of ``operator.file``
     (:mod:`teledelay.recording`), read with ``interpolation = "hold"`` as each row's
-    position from just after its time up to and with the next row's time (``xd_h =
-    0``; the first row's before it), as the console's master station applied it; or
-    with ``"linear"`` as waypoints.
+    position from its time until the next row's (``xd_h = 0``; the first row's before
+    it), as the console's master station applied it; or with ``"linear"`` as
+    waypoints.
 
 The rows of a table reference are found by bisection (a recording has one row per
 pointer event: 18,000 for five minutes at 60 Hz).
@@ -157,15 +157,14 @@ def _shape(op, t):
 
 
 @inline_kernel
-def _row_at(w, width, t, strict):
+def _row_at(w, width, t):
     """The last row of the table ``w`` (rows of ``width`` one after the other, times
-    increasing) whose time is <= ``t`` (``< t`` if ``strict``); -1 if none. By
-    bisection."""
-    lo = -1  # row lo is before t (or lo = -1), row hi is not (or hi = n)
+    increasing) whose time is <= ``t``; -1 if none. By bisection."""
+    lo = -1  # row lo's time is <= t (or lo = -1), row hi's is not (or hi = n)
     hi = w.shape[0] // width
     while hi - lo > 1:
         mid = (lo + hi) // 2
-        if w[mid * width] < t or (not strict and w[mid * width] == t):
+        if w[mid * width] <= t:
             lo = mid
         else:
             hi = mid
@@ -181,10 +180,7 @@ def hand_reference_axis(op, t, i):
         n = w.shape[0] // width
         if t <= w[0]:
             return w[1 + i], 0.0
-        # >= 0: t is past the first row. A held row takes effect just after its time:
-        # a live station applies the pointer read at sample k over (t_k, t_k+1], and
-        # the plant's last RK4 stage of the period before, at t_k, saw the value before
-        r = _row_at(w, width, t, op.reference == _HOLD)
+        r = _row_at(w, width, t)  # >= 0: t is past the first row
         if op.reference == _HOLD or r == n - 1:
             return w[r * width + 1 + i], 0.0
         a0 = r * width  # row r, then row r + 1: t in [t_r, t_r+1)
