@@ -1,5 +1,5 @@
 """The ``teledelay`` command: ``list``, ``run``, ``reproduce``, ``compare``, ``sweep``,
-``plot-sweep``, ``animate``, ``analyze``, ``station`` and ``live``.
+``plot-sweep``, ``animate``, ``analyze``, ``station``, ``live`` and ``console``.
 
 Exit status 0 on success (a run that went unstable is still a success of the
 program: it says so, and ``metrics.json`` has ``"stable": false``); 2 for bad input,
@@ -380,6 +380,65 @@ def _cmd_live(args):
     return code
 
 
+def _cmd_console(args):
+    from .keys import ScenarioError
+
+    try:
+        import aiohttp  # noqa: F401  (the console extra)
+    except ImportError:
+        raise ScenarioError("teledelay console needs the console extra: "
+                            "pip install 'teledelay[console]'") from None
+    import asyncio
+    import socket
+
+    from aiohttp import web
+
+    from .console.server import Console, make_app
+    from .live.wire import parse_address
+
+    host = args.host
+    if not 0 <= args.port <= 65535:
+        raise ScenarioError(f"--port: {args.port} is not a port (0 to 65535)")
+    try:
+        parse_address(f"{host}:{args.port}", "--host")
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
+    duration = _live_seconds(args.duration, "--duration")
+    out = pathlib.Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ScenarioError(f"--out: {out} is a file, not a folder")
+    console = Console(args.scenario, args.controller, args.set, out, duration,
+                      realtime=args.realtime)
+    try:  # bound here, so that a port in use is bad input, said in one line
+        sock = socket.create_server((host, args.port), family=socket.AF_INET6 if ":" in host
+                                    else socket.AF_INET)
+    except OSError as exc:
+        raise ScenarioError(f"--port: cannot listen on {host}:{args.port} "
+                            f"({exc.strerror or exc})") from None
+    port = sock.getsockname()[1]
+    out.mkdir(parents=True, exist_ok=True)
+    shown = f"[{host}]" if ":" in host else host
+    print(f"console: http://{shown}:{port}/?token={console.token}", flush=True)
+    print(f"console: {args.scenario}, sessions under {out}/; Ctrl-C ends it", flush=True)
+
+    async def serve():
+        runner = web.AppRunner(make_app(console, host, port), handle_signals=False,
+                               access_log=None)
+        await runner.setup()
+        site = web.SockSite(runner, sock)
+        await site.start()
+        try:
+            await asyncio.Event().wait()
+        finally:
+            await runner.cleanup()
+
+    try:
+        asyncio.run(serve())
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
 def _number_pair(text, what, low=0.0, integer=False):
     """``"A,B"`` as two finite numbers above ``low`` with ``A <= B``, or ScenarioError."""
     import math
@@ -588,6 +647,24 @@ def build_parser():
                         "descriptor as it runs, 50 a second")
     p.add_argument("--fault-at", type=int, help=argparse.SUPPRESS)  # test hook: NaN force
     p.set_defaults(func=_cmd_station)
+    p = sub.add_parser("console", help="a person in the loop: the browser operator station "
+                                       "over the live loop (needs the console extra)")
+    p.add_argument("scenario", nargs="?", default="paper-fig3",
+                   help="built-in scenario name or TOML file (default paper-fig3)")
+    p.add_argument("--controller", help="controller to run instead of the scenario's")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a scenario key (TOML value); repeatable")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to serve the page on (default 127.0.0.1; the token is "
+                        "required on every address)")
+    p.add_argument("--port", type=int, default=8765, help="port (default 8765; 0: any free)")
+    p.add_argument("--out", default="sessions", help="folder of the sessions (default sessions/)")
+    p.add_argument("--duration", default="300", metavar="SECONDS",
+                   help="the longest a session runs before it stops by itself (default 300)")
+    p.add_argument("--realtime", action="store_true",
+                   help="run both stations' loops under SCHED_FIFO where the system allows "
+                        "it (as teledelay live --realtime)")
+    p.set_defaults(func=_cmd_console)
     p = sub.add_parser("live", help="both stations as processes on loopback, in real time")
     p.add_argument("scenario", help="built-in scenario name or TOML file")
     p.add_argument("--controller", help="controller to run instead of the scenario's")

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from teledelay.devices import Device, DeviceLimits, DeviceState, SimulatedArm, make_device
-from teledelay.live.loopback import _read_csv
+from teledelay.live.loopback import read_station_csv
 from teledelay.models import arm as two_link
 from teledelay.scenario import load_scenario
 from teledelay.simulation import build_loop
@@ -266,6 +266,6 @@ def test_live_with_the_mujoco_slave_against_the_wall(tmp_path):
     out, loop = _live(tmp_path, "slave.engine=mujoco", "simulation.duration=1.5",
                       "environment.wall_x=0.02")
     vs = _complete(loop, 1500)
-    trace = _read_csv(out / "trace.csv")
+    trace = read_station_csv(out / "trace.csv")
     assert trace["fex"].max() > 0.05  # the wall was touched
     assert vs["rms_xs"] < 1e-3 and vs["rms_fex"] < 0.05

@@ -18,7 +18,7 @@ import teledelay
 
 from teledelay.channel.models import make_schedules
 from teledelay.live.channel import EmulatedChannel
-from teledelay.live.loopback import _read_csv, free_ports
+from teledelay.live.loopback import read_station_csv, free_ports
 from teledelay.live.wire import DATA, HEADER, decode, encode, parse_address
 from teledelay.metrics import METRIC_NAMES
 from teledelay.scenario import load_scenario
@@ -123,7 +123,7 @@ def test_live_loopback_paper_fig3_is_complete_and_matches_the_simulation(tmp_pat
     # watchdog column), whatever the load made them
     trips = 0
     for side in ("master", "slave"):
-        held = _read_csv(out / "stations" / side / "trace.csv")["watchdog"] > 0
+        held = read_station_csv(out / "stations" / side / "trace.csv")["watchdog"] > 0
         trips += int(held[0]) + int(np.count_nonzero(held[1:] & ~held[:-1]))
     assert loop["watchdog_trips"] == trips
     vs = loop["vs_simulation"]
@@ -141,7 +141,7 @@ def test_live_loopback_paper_fig3_is_complete_and_matches_the_simulation(tmp_pat
     with open(out / "trace.csv") as fh:
         header = fh.readline().strip().split(",")
     assert header == _run_columns("paper-fig3")
-    trace = _read_csv(out / "trace.csv")
+    trace = read_station_csv(out / "trace.csv")
     assert trace["t"].size == 3000
     np.testing.assert_allclose(trace["t"], np.arange(3000) * 1e-3, atol=1e-12)
     metrics = json.loads((out / "metrics.json").read_text())
@@ -163,7 +163,7 @@ def test_a_master_alone_trips_the_watchdog_commands_no_force_and_exits(tmp_path)
     assert loop["watchdog_trips"] == 1
     assert loop["receive"]["received"] == 0 and loop["send"]["sent"] == 1500
     assert loop["clock"]["synced"] is False
-    trace = _read_csv(out / "trace.csv")
+    trace = read_station_csv(out / "trace.csv")
     tripped = np.nonzero(trace["watchdog"] > 0)[0]
     # nothing is due before the channel's 0.4 s, then the watchdog's 0.1 s beyond it
     assert tripped.size and abs(trace["t"][tripped[0]] - 0.5) < 0.0015
@@ -194,7 +194,7 @@ def test_a_non_finite_measurement_stops_the_station_in_its_safe_state(tmp_path):
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and "non-finite" in lines[0] and "sample 200" in lines[0], lines
     assert "force" in lines[0] and "safe state" in lines[0]
-    trace = _read_csv(out / "trace.csv")
+    trace = read_station_csv(out / "trace.csv")
     assert trace["t"].size == 201  # what was recorded up to the fault is kept
     assert trace["fsx"][200] == 0.0 and trace["fsy"][200] == 0.0
     loop = json.loads((out / "loop.json").read_text())
@@ -277,7 +277,7 @@ def test_sigint_stops_both_stations_and_keeps_what_was_recorded(tmp_path):
     for side in ("master", "slave"):
         assert 0 < loop[side]["samples"] < 20000
         assert loop["status"][side] == "interrupted"
-    trace = _read_csv(out / "trace.csv")
+    trace = read_station_csv(out / "trace.csv")
     assert 0 < trace["t"].size < 20000
     assert (out / "plot.png").is_file() and (out / "metrics.json").is_file()
     assert math.isfinite(loop["vs_simulation"]["rms_xs"])
@@ -305,7 +305,7 @@ def test_a_station_trace_with_no_sample_reads_as_empty_columns_without_a_warning
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # numpy's "input contained no data" was printed
-        trace = _read_csv(path)
+        trace = read_station_csv(path)
     assert list(trace) == ["t", "xs", "ys"] and all(v.shape == (0,) for v in trace.values())
 
 

@@ -31,7 +31,8 @@ import numpy as np
 
 from .station import EXIT_INTERRUPTED, STATION_FILES
 
-__all__ = ["LIVE_FILES", "run_live", "free_ports", "merge_traces"]
+__all__ = ["LIVE_FILES", "run_live", "free_ports", "merge_traces", "station_command",
+           "finish_live", "read_station_csv"]
 
 LIVE_FILES = ("trace.csv", "metrics.json", "scenario.toml", "plot.png", "loop.json")
 STOP_GRACE = 10.0  # s a station gets to stop after SIGINT before it is killed
@@ -51,7 +52,7 @@ def free_ports(count, host="127.0.0.1"):
             s.close()
 
 
-def _read_csv(path):
+def read_station_csv(path):
     """A station's ``trace.csv`` as ``{column: array}``; a station that stopped before its
     first sample wrote the header alone, which gives empty columns (and no warning)."""
     with open(path) as fh:
@@ -75,7 +76,8 @@ def merge_traces(columns, master, slave):
     return out
 
 
-def _station_command(side, args, ports, folder, watchdog, sync_timeout):
+def station_command(side, args, ports, folder, watchdog, sync_timeout, extra=()):
+    """The command line of one station of a loopback pair (``extra``: more options)."""
     listen, peer = (ports[0], ports[1]) if side == "master" else (ports[1], ports[0])
     cmd = [sys.executable, "-m", "teledelay.cli", "station", side, args.scenario,
            "--listen", f"127.0.0.1:{listen}", "--peer", f"127.0.0.1:{peer}",
@@ -90,7 +92,7 @@ def _station_command(side, args, ports, folder, watchdog, sync_timeout):
         cmd += ["--realtime"]
     if getattr(args, "fault_at", None) is not None:
         cmd += ["--fault-at", str(args.fault_at)]
-    return cmd
+    return cmd + list(extra)
 
 
 def run_live(args, scenario, out, watchdog=None, sync_timeout=60.0, stream=None):
@@ -114,11 +116,6 @@ def run_live(args, scenario, out, watchdog=None, sync_timeout=60.0, stream=None)
 
 
 def _run_live(args, scenario, out, watchdog, sync_timeout, stream, stop):
-    from ..metrics import compute_metrics, impedance_errors
-    from ..result import Result, write_run
-    from ..schedule import is_stable
-    from ..simulation import build_loop, simulate
-
     out = pathlib.Path(out)
     stations = out / "stations"
     ports = free_ports(2)
@@ -131,7 +128,7 @@ def _run_live(args, scenario, out, watchdog, sync_timeout, stream, stop):
             folder = stations / side
             log = open(stations / f"{side}.log", "w")
             procs[side] = (subprocess.Popen(
-                _station_command(side, args, ports, folder, watchdog, sync_timeout),
+                station_command(side, args, ports, folder, watchdog, sync_timeout),
                 stdout=log, stderr=subprocess.STDOUT, env=env), log)
         duration = scenario["simulation"]["duration"]
         deadline = time.monotonic() + 2 * sync_timeout + 2.0 * duration + 60.0
@@ -159,12 +156,40 @@ def _run_live(args, scenario, out, watchdog, sync_timeout, stream, stop):
                 p.wait()
             log.close()
     codes = {side: p.returncode for side, (p, _) in procs.items()}
+    code = finish_live(scenario, out, codes, stream)
+    if code is not None and code != 0:
+        return code
+    if stop["signal"] == signal.SIGALRM:
+        print("teledelay: error: the stations did not finish in the time allowed "
+              f"({2 * sync_timeout + 2.0 * duration + 60.0:.0f} s); stopped, what they "
+              "recorded is kept", file=sys.stderr)
+        return 1
+    if stop["signal"] is not None or EXIT_INTERRUPTED in codes.values():
+        return EXIT_INTERRUPTED
+    return 0 if all(c == 0 for c in codes.values()) else 1
+
+
+def finish_live(scenario, out, codes, stream, replay=None):
+    """Merge what the two stations under ``out/stations`` wrote into the run folder
+    ``out`` (the files of ``run`` and ``loop.json``) and say the summary on ``stream``.
+
+    ``codes``: each station's exit status; ``replay``: the scenario ``vs_simulation``
+    simulates (default ``scenario`` itself). Returns 1 when a station wrote nothing (said
+    on the standard error), else 0.
+    """
+    from ..metrics import compute_metrics, impedance_errors
+    from ..result import Result, atomic_write, write_run
+    from ..schedule import is_stable
+    from ..simulation import build_loop, simulate
+
+    out = pathlib.Path(out)
+    stations = out / "stations"
     parts, traces = {}, {}
     for side in ("master", "slave"):
         folder = stations / side
         if all((folder / f).is_file() for f in STATION_FILES):
             parts[side] = json.loads((folder / "loop.json").read_text())
-            traces[side] = _read_csv(folder / "trace.csv")
+            traces[side] = read_station_csv(folder / "trace.csv")
     missing = [side for side in ("master", "slave") if side not in parts]
     if missing:
         for side in missing:
@@ -199,7 +224,7 @@ def _run_live(args, scenario, out, watchdog, sync_timeout, stream, stop):
     # scenario goes unstable in both) is the live run's own warning already
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        sim = simulate(scenario)
+        sim = simulate(scenario if replay is None else replay)
     n = min(trace["t"].size, sim.trace["t"].size)
 
     def rms(*columns):
@@ -233,18 +258,9 @@ def _run_live(args, scenario, out, watchdog, sync_timeout, stream, stop):
         "exit_status": codes,
     }
     write_run(result, out)
-    from ..result import atomic_write
-
     atomic_write(out / "loop.json", lambda fh: fh.write(json.dumps(report, indent=2) + "\n"))
     _summary(report, stream)
-    if stop["signal"] == signal.SIGALRM:
-        print("teledelay: error: the stations did not finish in the time allowed "
-              f"({2 * sync_timeout + 2.0 * duration + 60.0:.0f} s); stopped, what they "
-              "recorded is kept", file=sys.stderr)
-        return 1
-    if stop["signal"] is not None or EXIT_INTERRUPTED in codes.values():
-        return EXIT_INTERRUPTED
-    return 0 if all(c == 0 for c in codes.values()) else 1
+    return 0
 
 
 def _timing(part, station):

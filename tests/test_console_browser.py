@@ -1,0 +1,209 @@
+"""teledelay console in a real browser: Playwright driving a headless Chromium.
+
+One console process and one browser for the module; the tests run in order and each
+starts its own session. They skip, with the reason, only where no browser can be had
+(no Playwright, no Chromium); with ``TELEDELAY_REQUIRE_BROWSER=1`` (as CI sets it) a
+missing browser is a failure.
+"""
+
+import json
+import math
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+
+import numpy as np
+import pytest
+
+WALL = 0.14  # m: paper-fig3's environment.wall_x
+FIGURE = pathlib.Path(__file__).resolve().parents[1] / "docs" / "figures" / "console.png"
+
+
+def _browser_or_skip():
+    why = None
+    try:
+        from playwright.sync_api import sync_playwright  # noqa: F401
+    except ImportError:
+        why = "Playwright is not installed (pip install playwright)"
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    if why is None and chromium is None:
+        why = "no Chromium on this machine (apt-get install chromium)"
+    if why is not None:
+        if os.environ.get("TELEDELAY_REQUIRE_BROWSER") == "1":
+            pytest.fail(f"the browser tests need a browser here: {why}")
+        pytest.skip(why)
+    try:
+        import aiohttp  # noqa: F401
+    except ImportError:
+        pytest.fail("the console extra (aiohttp) is not installed")
+    return chromium
+
+
+@pytest.fixture(scope="module")
+def console(tmp_path_factory):
+    chromium = _browser_or_skip()
+    out = tmp_path_factory.mktemp("console") / "sessions"
+    proc = subprocess.Popen([sys.executable, "-m", "teledelay.cli", "console", "paper-fig3",
+                             "--port", "0", "--out", str(out), "--duration", "120"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    first = proc.stdout.readline().strip()
+    assert first.startswith("console: http://127.0.0.1:"), first + proc.stderr.read()
+    url = first.split(" ", 1)[1]
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=chromium, headless=True,
+                                     args=["--no-sandbox"])
+        page = browser.new_page(viewport={"width": 1180, "height": 900})
+        page.goto(url)
+        page.wait_for_function("window.teledelay && window.teledelay.connected", timeout=30000)
+        yield {"url": url, "page": page, "out": out, "proc": proc}
+        browser.close()
+    proc.terminate()
+    proc.wait(timeout=60)
+
+
+def _state(page):
+    return page.evaluate("window.teledelay.state")
+
+
+def _start(page):
+    assert page.evaluate("window.teledelay.start()") is None
+    # the stations load, align their clocks and stream their first samples
+    page.wait_for_function("window.teledelay.state && window.teledelay.state.k > 50",
+                           timeout=90000)
+
+
+def _stop(page):
+    assert page.evaluate("window.teledelay.stop()") is None
+
+
+def _wait_time(page, t, timeout=120):
+    until = time.monotonic() + timeout
+    while time.monotonic() < until:
+        s = _state(page)
+        if s is not None and s["t"] >= t:
+            return s
+        time.sleep(0.1)
+    raise AssertionError(f"the session did not reach t = {t} s")
+
+
+def test_a_request_without_the_token_gets_403_and_a_foreign_origin_is_refused(console):
+    base, token = console["url"].split("/?token=")
+    for path in ("/", "/api/sessions", "/static/app.js", "/ws"):
+        with pytest.raises(urllib.error.HTTPError) as err:
+            urllib.request.urlopen(base + path, timeout=10)
+        assert err.value.code == 403, path
+    with pytest.raises(urllib.error.HTTPError) as err:
+        urllib.request.urlopen(base + "/?token=" + token[:-1] + "x", timeout=10)
+    assert err.value.code == 403
+    assert urllib.request.urlopen(console["url"], timeout=10).status == 200
+
+    import asyncio
+
+    import aiohttp
+
+    async def connect(origin):
+        async with aiohttp.ClientSession() as s:
+            try:
+                async with s.ws_connect(base.replace("http", "ws") + "/ws?token=" + token,
+                                        origin=origin) as ws:
+                    return (await ws.receive_json())["type"]
+            except aiohttp.WSServerHandshakeError as exc:
+                return exc.status
+
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(1) as pool:  # (Playwright's own loop runs in this thread)
+        assert pool.submit(asyncio.run, connect("http://evil.example")).result() == 403
+        assert pool.submit(asyncio.run, connect(base)).result() == "hello"
+
+
+def test_the_keyboard_moves_the_hand(console):
+    page = console["page"]
+    _start(page)
+    page.focus("#view")
+    before = _state(page)["xh"]
+    for _ in range(5):
+        page.keyboard.press("ArrowRight")
+    page.wait_for_function(f"window.teledelay.state.xh > {before} + 0.0099", timeout=10000)
+    s = _state(page)
+    assert s["xh"] == pytest.approx(before + 0.010, abs=1e-9) and s["yh"] == 0.0
+    page.keyboard.press("ArrowUp")
+    page.wait_for_function("window.teledelay.state.yh > 0.0019", timeout=10000)
+    _stop(page)
+
+
+def test_a_bad_value_is_refused_in_the_page_and_the_loop_runs_on(console):
+    page = console["page"]
+    _start(page)
+    k0 = _state(page)["k"]
+    error = page.evaluate("window.teledelay.set('delay.forward', -1)")
+    assert error.startswith("delay.forward: ") and "\n" not in error
+    assert page.inner_text("#error") == error
+    assert page.evaluate("window.teledelay.error") == error
+    page.wait_for_function(f"window.teledelay.state.k > {k0} + 500", timeout=20000)
+    assert _state(page)["delay_forward"] == pytest.approx(0.4)  # untouched
+    # a good value takes effect at the next session: the packets' age follows it
+    assert page.evaluate("window.teledelay.set('delay.forward', 0.2)") is None
+    assert page.evaluate("window.teledelay.error") is None
+    _stop(page)
+    _start(page)
+    s = _wait_time(page, 1.0)
+    assert s["delay_forward"] == pytest.approx(0.2) and s["delay_backward"] == pytest.approx(0.4)
+    _stop(page)
+    assert page.evaluate("window.teledelay.set('delay.forward', 0.4)") is None
+
+
+def test_a_drag_to_the_wall_presses_the_slave_on_it_and_the_session_replays(console):
+    page = console["page"]
+    _start(page)
+    # drag the hand from the master's tip to 3 cm beyond the wall over about 2 s, and hold
+    x0, y0 = page.evaluate("window.teledelay.toScreen([0, 0])")
+    x1, y1 = page.evaluate("window.teledelay.toScreen([0.17, 0])")
+    page.mouse.move(x0, y0)
+    page.mouse.down()
+    for i in range(1, 61):
+        page.mouse.move(x0 + (x1 - x0) * i / 60, y0 + (y1 - y0) * i / 60)
+        time.sleep(2.0 / 60)
+    page.mouse.up()
+    assert _state(page)["xh"] == pytest.approx(0.17, abs=2e-3)
+    # settled (8.6 s in the simulation of the paper's step): a second of the stream
+    _wait_time(page, 16.0)
+    seen = []
+    until = time.monotonic() + 1.0
+    while time.monotonic() < until:
+        seen.append(_state(page))
+        time.sleep(0.05)
+    for s in seen:
+        assert abs(s["xs"] - WALL) < 5e-3, s["xs"]
+        assert s["fex"] > 0.05 and abs(s["fmx"] - s["fex"]) <= 0.05 * s["fex"], (s["fmx"],
+                                                                                 s["fex"])
+    FIGURE.parent.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(FIGURE), full_page=True)
+    _stop(page)
+    sessions = sorted(p for p in console["out"].iterdir() if p.name.startswith("session-"))
+    folder = sessions[-1]
+    for name in ("trace.csv", "metrics.json", "scenario.toml", "loop.json", "operator.csv"):
+        assert (folder / name).is_file(), name
+    # teledelay run of the session replays it: the slave's trace
+    replay = folder.parent / "replay"
+    done = subprocess.run([sys.executable, "-m", "teledelay.cli", "run",
+                           str(folder / "scenario.toml"), "--out", str(replay)],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    live = np.genfromtxt(folder / "trace.csv", delimiter=",", names=True)
+    sim = np.genfromtxt(replay / "trace.csv", delimiter=",", names=True)
+    assert live.size == sim.size
+    rms_xs = math.sqrt(np.mean((live["xs"] - sim["xs"]) ** 2))
+    rms_fe = math.sqrt(np.mean((live["fex"] - sim["fex"]) ** 2))
+    # exact when every packet came before its emulated delay was over; a packet late on
+    # a loaded machine is the live loop's own tolerance (tests/test_live.py)
+    assert rms_xs < 1e-3 and rms_fe < 0.05, (rms_xs, rms_fe)
+    loop = json.loads((folder / "loop.json").read_text())
+    assert loop["vs_simulation"]["rms_xs"] == pytest.approx(rms_xs, abs=1e-12)
