@@ -280,6 +280,21 @@ def _check_fd(flag, fd, mode):
         raise ScenarioError(f"{flag}: {fd} is not open for {what}")
 
 
+def _stop_with_parent():
+    """SIGTERM to this process when its parent ends (Linux; elsewhere nothing): a
+    station its console started stops cleanly, and writes, if the console dies."""
+    import signal
+
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() == 1:  # the parent ended before the request: as if it had just now
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
 def _cmd_station(args):
     from .keys import ScenarioError
     from .live import STATION_FILES
@@ -288,6 +303,8 @@ def _cmd_station(args):
     from .scenario import load_scenario, scenario_label
 
     stop = StopFlag().install()  # from here on Ctrl-C stops the loop cleanly
+    if os.environ.get("TELEDELAY_STOP_WITH_PARENT") == "1":
+        _stop_with_parent()
     try:
         listen = parse_address(args.listen, "--listen")
         peer = parse_address(args.peer, "--peer")
@@ -404,6 +421,8 @@ def _cmd_console(args):
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
     duration = _live_seconds(args.duration, "--duration")
+    if not args.out.strip():
+        raise ScenarioError("--out: empty; give the folder of the sessions")
     out = pathlib.Path(args.out)
     if out.exists() and not out.is_dir():
         raise ScenarioError(f"--out: {out} is a file, not a folder")
@@ -416,26 +435,35 @@ def _cmd_console(args):
         raise ScenarioError(f"--port: cannot listen on {host}:{args.port} "
                             f"({exc.strerror or exc})") from None
     port = sock.getsockname()[1]
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        sock.close()
+        raise ScenarioError(f"--out: cannot make {out} ({exc.strerror or exc})") from None
     shown = f"[{host}]" if ":" in host else host
     print(f"console: http://{shown}:{port}/?token={console.token}", flush=True)
     print(f"console: {args.scenario}, sessions under {out}/; Ctrl-C ends it", flush=True)
 
     async def serve():
+        import signal
+
         runner = web.AppRunner(make_app(console, host, port), handle_signals=False,
                                access_log=None)
         await runner.setup()
         site = web.SockSite(runner, sock)
         await site.start()
+        ended = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):  # each ends it cleanly
+            loop.add_signal_handler(s, ended.set)
         try:
-            await asyncio.Event().wait()
-        finally:
+            await ended.wait()
+        finally:  # a running session is stopped and written
             await runner.cleanup()
 
-    try:
-        asyncio.run(serve())
-    except KeyboardInterrupt:
-        pass
+    asyncio.run(serve())
+    if console.message:
+        print(f"console: {console.message}", flush=True)
     return 0
 
 

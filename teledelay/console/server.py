@@ -81,6 +81,10 @@ class Console:
         self.scenario = load_scenario(source, controller=controller,
                                       overrides=self._overrides({}))
         self.session = None
+        self.session_views = None
+        self.pending_hand = None
+        self.sent_k = None  # the sample last streamed
+        self.wake = None  # the stream's event (set by a hand position)
         self.status = "idle"
         self.message = None
         self.clients = set()
@@ -108,14 +112,19 @@ class Console:
         """Keep a setting for the next session; returns None or the refusal's line."""
         from ..scenario import load_scenario
 
-        if key not in {k for k, _, _ in CONTROLS}:
-            return f"{key}: not a setting of the console ({', '.join(k for k, _, _ in CONTROLS)})"
+        if self.busy():
+            return self.busy()
+        if not isinstance(key, str) or key not in {k for k, _, _ in CONTROLS}:
+            return (f"{str(key)[:40]}: not a setting of the console "
+                    f"({', '.join(k for k, _, _ in CONTROLS)})")
         trial = dict(self.settings, **{key: value})
         try:
             scenario = load_scenario(self.source, controller=self._controller(trial),
                                      overrides=self._overrides(trial))
         except ScenarioError as exc:
             return str(exc)
+        except (OverflowError, ValueError, TypeError, RecursionError):
+            return f"{key}: {str(value)[:40]!r} is not a value of it"
         self.settings = trial
         self.scenario = scenario
         self._views = None  # the wall may have moved
@@ -162,8 +171,16 @@ class Console:
                 found.append(entry)
         return found
 
+    def busy(self):
+        """The refusal while a session is stopped and written, else None."""
+        if self.status == "stopping":
+            return "the last session is being stopped and written: wait a moment"
+        return None
+
     def start(self):
         """A session of the present settings; returns None or the refusal's line."""
+        if self.busy():
+            return self.busy()
         if self.session is not None:
             return "a session runs already: stop it first"
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S-%f")[:-3]
@@ -175,6 +192,7 @@ class Console:
                                    realtime=self.realtime)
         except OSError as exc:
             return f"--out: cannot start a session in {folder} ({exc.strerror or exc})"
+        self.session_views = _geometry(self.scenario)  # what the running session draws
         self.status = "starting"
         self.message = None
         return None
@@ -182,45 +200,67 @@ class Console:
     def hand(self, x):
         """Pass the person's position on to the running session, once checked: ``l``
         finite numbers that both arms can reach; returns None or the refusal's line."""
-        if self.session is None:
+        if self.session is None or self.status not in ("starting", "running"):
             return None
-        l = self.views()["l"]
-        if not isinstance(x, list) or len(x) != l or not all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-                for v in x):
+        geo = self.session_views
+        l = geo["l"]
+        try:
+            ok = (isinstance(x, list) and len(x) == l and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and
+                math.isfinite(float(v)) for v in x))
+        except OverflowError:
+            ok = False
+        if not ok:
             return f"x_h: expected {l} finite numbers (m from the start pose)"
+        x = [float(v) for v in x]
         from ..scenario.arms import check_reach
 
-        # the reach of the paper's arm, in closed form, at every event; a URDF arm's (its
-        # inverse kinematics, milliseconds) is left to the station's bound and the
-        # scenario's envelope
-        if all(self.scenario[s]["model"] == "two-link" for s in ("master", "slave")):
+        # the paper's arm: its workspace in closed form; any arm: the tip no farther from
+        # its base than the links' lengths
+        if all(self.session.scenario[s]["model"] == "two-link" for s in ("master", "slave")):
             try:
-                check_reach(self.scenario, [tuple(float(v) for v in x)], "x_h")
+                check_reach(self.session.scenario, [tuple(x)], "x_h")
             except ScenarioError as exc:
                 return str(exc)
-        self.session.hand(x)
-        self.message = None
+        for side in ("master", "slave"):
+            base, start, reach = geo["bases"][side]
+            far = float(np.linalg.norm(np.asarray(start) + np.asarray(x) - np.asarray(base)))
+            if not far <= reach:
+                return (f"x_h: {[round(v, 6) for v in x]} m from the start is {far:.3g} m from "
+                        f"the {side} arm's base, beyond its {reach:.3g} m of links")
+        self.pending_hand = x  # the newest, passed on by the stream (at most one a sample)
         return None
 
     def stop_and_write(self):
-        """Stop the session (blocking: run it off the event loop) and write its folder."""
-        session, self.session = self.session, None
+        """Stop the session and write its folder (blocking: run it off the event loop,
+        with :attr:`status` ``"stopping"`` meanwhile). Whatever goes wrong in writing is
+        said in :attr:`message`, and the console goes back to idle."""
+        session = self.session
         if session is None:
+            self.status = "idle"
             return None
-        session.stop()
-        said = io.StringIO()
-        folder = session.finish(said)
-        self.status = "idle"
-        self.message = (f"session written: {folder.name}" if folder is not None else
-                        "the session recorded nothing (the stations' logs say why: "
-                        f"{session.folder / 'stations'})")
+        folder = None
+        try:
+            session.stop()
+            folder = session.finish(io.StringIO())
+            self.message = (f"session written: {folder.name}" if folder is not None else
+                            "the session recorded nothing (the stations' logs say why: "
+                            f"{session.folder / 'stations'})")
+        except Exception as exc:  # noqa: BLE001 (the console must stay up; said, kept)
+            line = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            self.message = (f"the session was written in part ({line}); what the "
+                            f"stations recorded is in {session.folder / 'stations'}")
+        finally:
+            self.session = None
+            self.status = "idle"
         return folder
 
     # ------------------------------------------------------------------ the view
 
     def views(self):
-        """The geometry the page draws: the task, the arms at rest, the wall."""
+        """The geometry the page draws: the running session's, else the next one's."""
+        if self.session is not None:
+            return self.session_views
         if self._views is None:
             self._views = _geometry(self.scenario)
         return self._views
@@ -249,15 +289,19 @@ def _geometry(scenario):
     found = normal_axis(env.get("normal")) if env["model"] == "wall" else None
     wall = None if found is None else {"axis": int(found[0]), "sign": float(found[1]),
                                        "at": float(found[1] * env["wall_x"])}
+    bases = {}
+    for side, arm in arms.items():  # (base, start tip, links' length) in the task's axes
+        pts = _rest_points(arm)
+        bases[side] = (pts[0, :l].tolist(), np.asarray(arm.x0)[:l].tolist(),
+                       float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1))))
     return {"l": l, "dt": float(sim["dt"]), "columns": hand_columns(l), "wall": wall,
-            "reach": float(sum(_link_lengths(arms["master"]))), "arms": arms}
+            "reach": bases["master"][2], "arms": arms, "bases": bases}
 
 
-def _link_lengths(arm):
+def _rest_points(arm):
     from ..models.arms import joint_positions, make_arm_data
 
-    pts = np.asarray(joint_positions(arm.model, arm.q0, make_arm_data(arm.model)))
-    return np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    return np.asarray(joint_positions(arm.model, arm.q0, make_arm_data(arm.model)))
 
 
 def _arm_points(console, st):
@@ -278,18 +322,65 @@ def _arm_points(console, st):
 
 # --------------------------------------------------------------------------- the app
 
-def _token_of(request):
-    return request.query.get("token") or request.cookies.get(TOKEN_COOKIE) or ""
+def _token_of(request, cookie):
+    return request.query.get("token") or request.cookies.get(cookie) or ""
+
+
+class Client:
+    """One page's WebSocket, written by a task of its own from a bounded queue: a page
+    that does not read loses its state messages and, its queue full, its connection;
+    it never holds up the stream to the others."""
+
+    QUEUE = 64  # messages waiting for one page at most
+    SEND_TIMEOUT = 5.0  # s one message may take to go out before the page is dropped
+    RATE = 2000  # messages a second a page may send (more: it is dropped)
+
+    def __init__(self, ws):
+        self.ws = ws
+        self.queue = asyncio.Queue(self.QUEUE)
+        self.refused = None  # the last hand refusal said to this page (said once)
+        self.window = (0.0, 0)  # (start of the second, messages in it)
+        self.task = asyncio.get_running_loop().create_task(self._write())
+
+    def send(self, message, droppable=False):
+        """Queue a message; a state message is dropped when the queue is full, anything
+        else closes a page that does not read."""
+        try:
+            self.queue.put_nowait(json.dumps(message, allow_nan=False))
+        except asyncio.QueueFull:
+            if not droppable:
+                self.task.cancel()
+
+    def flooding(self, now):
+        """Whether this page sent more than :attr:`RATE` messages in the present second."""
+        start, count = self.window
+        if now - start >= 1.0:
+            self.window = (now, 1)
+            return False
+        self.window = (start, count + 1)
+        return count + 1 > self.RATE
+
+    async def _write(self):
+        try:
+            while True:
+                text = await self.queue.get()
+                await asyncio.wait_for(self.ws.send_str(text), self.SEND_TIMEOUT)
+        except (asyncio.CancelledError, asyncio.TimeoutError, ConnectionError, RuntimeError):
+            pass
+        finally:
+            if not self.ws.closed:
+                asyncio.get_running_loop().create_task(self.ws.close(code=1008))
 
 
 def make_app(console, host, port):
     """The aiohttp application of ``console`` served at ``host:port``."""
     loopback = host in LOOPBACK
     allowed_hosts = {f"{h}:{port}" for h in ("127.0.0.1", "localhost", "[::1]", host)}
+    cookie = f"{TOKEN_COOKIE}-{port}"  # cookies ignore ports: one name per console
 
     @web.middleware
     async def guard(request, handler):
-        if not hmac.compare_digest(_token_of(request).encode(), console.token.encode()):
+        if not hmac.compare_digest(_token_of(request, cookie).encode(), console.token.encode()):
             return web.Response(status=403, text="403: the console's token is required "
                                                  "(the URL it printed)\n")
         if loopback and request.host not in allowed_hosts:
@@ -300,8 +391,7 @@ def make_app(console, host, port):
     async def index(request):
         page = (STATIC / "index.html").read_text()
         response = web.Response(text=page, content_type="text/html")
-        response.set_cookie(TOKEN_COOKIE, console.token, httponly=True, samesite="Strict",
-                            path="/")
+        response.set_cookie(cookie, console.token, httponly=True, samesite="Strict", path="/")
         return response
 
     async def sessions(request):
@@ -312,19 +402,25 @@ def make_app(console, host, port):
         if origin != f"http://{request.host}":
             return web.Response(status=403, text=f"403: a WebSocket from origin {origin!r} "
                                                  "is refused\n")
-        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=1 << 16)
+        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=MAX_MESSAGE)
         await ws.prepare(request)
-        console.clients.add(ws)
+        client = Client(ws)
+        console.clients.add(client)
         try:
-            await ws.send_json(_hello(console))
+            client.send(_hello(console))
             async for msg in ws:
+                if client.flooding(asyncio.get_running_loop().time()):
+                    break  # (a page sends a few hundred a second at most)
                 if msg.type != WSMsgType.TEXT:
+                    client.send({"type": "reply", "id": None,
+                                 "error": "the console takes JSON text messages only"})
                     continue
-                reply = await _handle(console, msg.data)
+                reply = await _handle(console, client, msg.data)
                 if reply is not None:
-                    await ws.send_json(reply)
+                    client.send(reply)
         finally:
-            console.clients.discard(ws)
+            console.clients.discard(client)
+            client.task.cancel()
         return ws
 
     app = web.Application(middlewares=[guard])
@@ -335,6 +431,10 @@ def make_app(console, host, port):
     app.on_startup.append(lambda app: _background(app, console))
     app.on_cleanup.append(lambda app: _cleanup(app, console))
     return app
+
+
+MAX_MESSAGE = 1 << 16  # bytes: a longer WebSocket message closes the connection (1009)
+HAND_PERIOD = 0.005  # s: the master station is given a position at most this often
 
 
 def _hello(console):
@@ -351,88 +451,114 @@ def _controller_names():
     return list(CONTROLLERS)
 
 
-async def _handle(console, text):
+async def _handle(console, client, text):
+    """The answer to one message of a page (None for a hand position taken)."""
     try:
         msg = json.loads(text)
         op = msg["op"]
-    except (ValueError, KeyError, TypeError):
-        return {"type": "reply", "id": None, "error": "not a message of the console"}
+        if not isinstance(op, str):
+            raise TypeError
+    except (ValueError, KeyError, TypeError, RecursionError):
+        return {"type": "reply", "id": None, "error": "not a message of the console: a JSON "
+                                                      "object with an \"op\""}
     ident = msg.get("id")
+    if isinstance(ident, bool) or not isinstance(ident, int) or abs(ident) > 2 ** 53:
+        ident = None  # (only a plain whole number is echoed)
     if op == "hand":
         error = console.hand(msg.get("x"))
-        if error is not None and error != console.message:
-            console.message = error  # said once, not at every pointer event
+        if error is None and console.wake is not None:
+            console.wake.set()
+        if error is not None and error != client.refused:
+            client.refused = error  # said once to this page, not at every event
             return {"type": "reply", "id": None, "error": error}
+        if error is None:
+            client.refused = None
         return None
     if op == "set":
         error = console.set(msg.get("key"), msg.get("value"))
         if error is None:
-            await _broadcast(console, {"type": "values", "values": console.values()})
+            _broadcast(console, {"type": "values", "values": console.values()})
         return {"type": "reply", "id": ident, "error": error}
     if op == "start":
         error = console.start()
-        await _broadcast_status(console)
+        _broadcast_status(console)
         return {"type": "reply", "id": ident, "error": error}
     if op in ("stop", "reset"):
+        if console.busy():
+            return {"type": "reply", "id": ident, "error": console.busy()}
         if console.session is not None:
-            console.status = "stopping"
-            await _broadcast_status(console)
-            await asyncio.to_thread(console.stop_and_write)
+            await _stop(console)
         if op == "reset":
             console.reset()
-            await _broadcast(console, {"type": "values", "values": console.values()})
-        await _broadcast_status(console)
+            _broadcast(console, {"type": "values", "values": console.values()})
+        _broadcast_status(console)
         return {"type": "reply", "id": ident, "error": None}
-    return {"type": "reply", "id": ident, "error": f"{op!r}: not an operation of the console"}
+    return {"type": "reply", "id": ident,
+            "error": f"{op[:40]!r}: not an operation of the console (hand, set, start, "
+                     f"stop, reset)"}
 
 
-async def _broadcast(console, message):
-    for ws in list(console.clients):
-        try:
-            await ws.send_json(message)
-        except (ConnectionError, RuntimeError):
-            console.clients.discard(ws)
+async def _stop(console):
+    """Stop and write the session off the event loop, saying so before and after."""
+    console.status = "stopping"
+    _broadcast_status(console)
+    await asyncio.to_thread(console.stop_and_write)
+    _broadcast_status(console)
 
 
-async def _broadcast_status(console):
-    await _broadcast(console, {"type": "status", "status": console.status,
-                               "message": console.message,
-                               "session": (console.session.folder.name
-                                           if console.session is not None else None),
-                               "sessions": console.sessions()})
+def _broadcast(console, message, droppable=False):
+    for client in list(console.clients):
+        client.send(message, droppable)
+
+
+def _broadcast_status(console):
+    _broadcast(console, {"type": "status", "status": console.status,
+                         "message": console.message,
+                         "session": (console.session.folder.name
+                                     if console.session is not None else None),
+                         "sessions": console.sessions()})
 
 
 async def _stream(console):
     """State to every page as each master sample comes (:data:`STREAM_RATE`, the
-    stations' monitor rate), without waiting for a tick; a session that ended by itself
-    (its duration, a fault) is written and said."""
+    stations' monitor rate), without waiting for a tick; the newest hand position to
+    the master; a session whose station ended (its duration, a fault, a kill) is
+    stopped, written and said."""
     loop = asyncio.get_running_loop()
-    arrived = asyncio.Event()
+    arrived = console.wake = asyncio.Event()  # a sample came, or a hand position
     watched = None
+    flushed = 0.0
     while True:
-        try:  # a new sample, or a look at the session's health every 0.2 s
+        try:  # something new, or a look at the session's health every 0.2 s
             await asyncio.wait_for(arrived.wait(), 0.2)
         except asyncio.TimeoutError:
             pass
         arrived.clear()
         session = console.session
-        if session is None:
+        if session is None or console.status == "stopping":
             continue
         if session is not watched:
             session.on_sample = lambda: loop.call_soon_threadsafe(arrived.set)
             watched = session
+        if console.pending_hand is not None:  # the newest, at most one every 5 ms
+            wait = flushed + HAND_PERIOD - loop.time()
+            if wait > 0:
+                await asyncio.sleep(wait)
+            if console.pending_hand is not None and console.session is session:
+                session.hand(console.pending_hand)
+                console.pending_hand = None
+                flushed = loop.time()
         if console.status == "starting" and session.running:
             console.status = "running"
-            await _broadcast_status(console)
-        if console.status in ("starting", "running") and not session.alive:
-            console.status = "stopping"
-            await _broadcast_status(console)
-            await asyncio.to_thread(console.stop_and_write)
-            await _broadcast_status(console)
+            _broadcast_status(console)
+        if not session.all_alive:
+            await _stop(console)
             continue
-        state = console.state()
-        if state is not None and console.clients:
-            await _broadcast(console, {"type": "state", "state": state})
+        if session.newest() != console.sent_k:  # a sample not streamed yet
+            state = console.state()
+            if state is not None:
+                console.sent_k = state["k"]
+                _broadcast(console, {"type": "state", "state": state}, droppable=True)
 
 
 async def _background(app, console):

@@ -7,7 +7,7 @@ with two pipes more: the master reads the person's hand positions from one
 read here by a thread each. :meth:`Session.hand` passes a position on; :meth:`state`
 is the newest sample of both stations, keyed by the trace's column names.
 
-:meth:`Session.stop` stops both stations (SIGINT, as Ctrl-C stops ``live``) and
+:meth:`Session.stop` stops both stations (SIGTERM, as ``live`` stops them on Ctrl-C) and
 :meth:`finish` writes the session's run folder: what ``teledelay live`` writes
 (``trace.csv``, ``metrics.json``, ``scenario.toml``, ``loop.json``, ``plot.png``), and
 ``operator.csv``, the positions the master applied. The folder's ``scenario.toml`` is
@@ -74,7 +74,8 @@ class Session:
         args = SimpleNamespace(scenario=source, controller=controller, set=list(overrides),
                                realtime=realtime)
         ports = free_ports(2)
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        # a station never outlives its console, however the console ends (Linux)
+        env = dict(os.environ, PYTHONUNBUFFERED="1", TELEDELAY_STOP_WITH_PARENT="1")
         hand_r, hand_w = os.pipe()
         self.procs, self.logs, readers = {}, {}, {}
         try:
@@ -129,10 +130,17 @@ class Session:
             return all(self.states[s] is not None and self.ended[s] is None
                        for s in self.states)
 
+    def newest(self):
+        """The newest sample the master has streamed, or None."""
+        with self.lock:
+            m = self.states["master"]
+            return None if m is None else m["k"]
+
     @property
-    def alive(self):
-        """Whether a station process still runs."""
-        return any(p.poll() is None for p in self.procs.values())
+    def all_alive(self):
+        """Whether both station processes still run (when one has ended, the session is
+        over: the other is stopped)."""
+        return all(p.poll() is None for p in self.procs.values())
 
     def state(self):
         """The newest sample of both stations as one mapping: the trace's columns, the
@@ -181,10 +189,12 @@ class Session:
 
     def stop(self):
         """Stop both stations after their sample in progress, and wait for them (a
-        station that does not stop within :data:`STOP_GRACE` is killed)."""
+        station that does not stop within :data:`STOP_GRACE` is killed). SIGTERM, which a
+        station handles as Ctrl-C once it runs, and which ends it at once before that
+        (SIGINT may be ignored in a console started in the background)."""
         for p in self.procs.values():
             if p.poll() is None:
-                p.send_signal(signal.SIGINT)
+                p.send_signal(signal.SIGTERM)
         until = time.monotonic() + STOP_GRACE
         for p in self.procs.values():
             try:
@@ -211,7 +221,8 @@ class Session:
         codes = {side: p.returncode for side, p in self.procs.items()}
         stations = self.folder / "stations"
         recorded = stations / "master" / "operator.csv"
-        if not recorded.is_file():
+        if not recorded.is_file() or not all((stations / side / "trace.csv").is_file()
+                                             for side in ("master", "slave")):
             return None
         samples = min(read_station_csv(stations / side / "trace.csv")["t"].size
                       for side in ("master", "slave"))

@@ -37,7 +37,10 @@
 
   function connect() {
     const scheme = location.protocol === "https:" ? "wss:" : "ws:";
-    ws = new WebSocket(`${scheme}//${location.host}/ws`);
+    // the token of the page's own address when it has one (the cookie stands in for it)
+    const token = new URLSearchParams(location.search).get("token");
+    const query = token ? `?token=${encodeURIComponent(token)}` : "";
+    ws = new WebSocket(`${scheme}//${location.host}/ws${query}`);
     ws.onopen = () => { api.connected = true; showLink(); };
     ws.onclose = () => {
       api.connected = false; showLink();
