@@ -139,6 +139,30 @@ def test_the_keyboard_moves_the_hand(console):
     _stop(page)
 
 
+def test_a_gamepad_stick_moves_the_hand_and_its_rumble_follows_the_force(console):
+    # no device here: the browser's Gamepad API answered by a scripted pad, its left
+    # stick pushed right, its vibration actuator recording what it is asked
+    page = console["page"]
+    _start(page)
+    before = _state(page)["xh"]
+    page.evaluate("""() => {
+        window.__rumble = [];
+        const pad = { axes: [1.0, 0.0, 0.0, 0.0], buttons: [],
+                      vibrationActuator: { playEffect: (kind, p) => {
+                          window.__rumble.push([kind, p.strongMagnitude]);
+                          return Promise.resolve("complete"); } } };
+        navigator.getGamepads = () => [pad];
+        window.__pad = pad;
+    }""")
+    page.wait_for_function(f"window.teledelay.state.xh > {before} + 0.02", timeout=20000)
+    page.evaluate("() => { window.__pad.axes[0] = 0.0; }")  # let go of the stick
+    rumble = page.evaluate("window.__rumble")
+    assert rumble and all(kind == "dual-rumble" and 0.0 <= m <= 1.0 for kind, m in rumble)
+    fm = abs(_state(page)["fmx"])
+    assert rumble[-1][1] == pytest.approx(min(1.0, fm / 2.0), abs=0.05)
+    _stop(page)
+
+
 def test_a_bad_value_is_refused_in_the_page_and_the_loop_runs_on(console):
     page = console["page"]
     _start(page)
