@@ -401,14 +401,12 @@ def _cmd_console(args):
     from .keys import ScenarioError
 
     try:
-        import aiohttp  # noqa: F401  (the console extra)
+        from aiohttp import web  # the console extra
     except ImportError:
         raise ScenarioError("teledelay console needs the console extra: "
                             "pip install 'teledelay[console]'") from None
     import asyncio
     import socket
-
-    from aiohttp import web
 
     from .console.server import Console, make_app
     from .live.wire import parse_address

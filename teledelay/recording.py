@@ -28,8 +28,8 @@ import numpy as np
 
 from .keys import ScenarioError
 
-__all__ = ["KEY", "MAX_ROWS", "header", "read_recording", "load_recording", "write_rows",
-           "write_recording", "resolve_path"]
+__all__ = ["KEY", "MAX_ROWS", "header", "read_recording", "load_recording", "version",
+           "write_rows", "write_recording", "resolve_path"]
 
 KEY = "operator.file"
 MAX_ROWS = 10_000_000  # rows one recording may hold (80 MB per column): a bound on memory
@@ -126,15 +126,20 @@ def _cached(path, l, stamp):
     return rows
 
 
-def load_recording(path, l):
-    """:func:`read_recording`, kept while the file's size and modification time stay the
-    same; the array is read-only (shared by every run that reads the file)."""
+def version(path):
+    """What tells one version of the file from another: ``(size, modification time)``,
+    or None when it cannot be read (:func:`read_recording` says why)."""
     try:
         st = os.stat(path)
-        stamp = (st.st_size, st.st_mtime_ns)
     except OSError:
-        stamp = None  # read_recording says why
-    return _cached(str(path), int(l), stamp)
+        return None
+    return st.st_size, st.st_mtime_ns
+
+
+def load_recording(path, l):
+    """:func:`read_recording`, kept while the file's :func:`version` stays the same; the
+    array is read-only (shared by every run that reads the file)."""
+    return _cached(str(path), int(l), version(path))
 
 
 def write_rows(fh, rows):

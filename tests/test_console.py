@@ -1,7 +1,6 @@
 """teledelay console's server without a browser: refusals, the token, the host, settings."""
 
 import subprocess
-import time
 import sys
 import urllib.error
 import urllib.request
@@ -246,10 +245,16 @@ def test_a_killed_station_ends_the_session_at_once_and_the_console_stays_up(serv
         await _until(ws, lambda m: m.get("id") == 4)
         return said["message"]
 
-    t0 = time.monotonic()
     message = _ws_session(url, actions)
-    assert time.monotonic() - t0 < 60  # not the session's duration (300 s)
     assert "recorded nothing" in message or "in part" in message or "written" in message
+    # the master was stopped with its slave, not left to run its 300 s: counted by the
+    # samples it recorded, not by the clock
+    import json
+
+    first = sorted((tmp_path / "s").glob("session-*"))[0]
+    master = json.loads((first / "stations" / "master" / "loop.json").read_text())
+    assert master["status"] == "interrupted"
+    assert master["master"]["samples"] < 300_000
 
 
 def _cmdline(pid):
@@ -304,7 +309,7 @@ def _sigterm_case(url, out, proc):
     assert len(stations) == 2
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(timeout=90) == 0
-    time.sleep(0.5)
+    # the console waited for its stations (and reaped them) before it exited
     assert not [p for p in stations if os.path.exists(f"/proc/{p}") and
                 b"zombie" not in open(f"/proc/{p}/status", "rb").read().lower()]
     folder = next(out.glob("session-*"))

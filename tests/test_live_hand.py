@@ -158,7 +158,8 @@ def test_a_bad_descriptor_is_refused_in_one_line(tmp_path, args, said):
                            "paper-fig3", "--listen", "127.0.0.1:0", "--peer", "127.0.0.1:9",
                            "--out", str(tmp_path / "o"), *args], capture_output=True,
                           text=True, timeout=TIMEOUT)
-    assert proc.returncode == 2 and proc.stderr.strip().splitlines() == [f"teledelay: error: {said}"]
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and lines == [f"teledelay: error: {said}"]
     assert not (tmp_path / "o").exists()
 
 

@@ -93,7 +93,8 @@ def test_hold_replays_a_step_bit_for_bit(tmp_path):
 
 @pytest.mark.parametrize("interpolation", ["hold", "linear"])
 def test_the_numpy_reference_replays_a_recording_sample_by_sample(csv, interpolation):
-    sc = load_scenario("paper-fig3", controller="pd-damping", overrides=recorded(csv, interpolation))
+    sc = load_scenario("paper-fig3", controller="pd-damping",
+                       overrides=recorded(csv, interpolation))
     raw = teledelay.simulate(sc)
     ref = run_reference(build_loop(sc))
     for cx in ("xm", "ym", "xs", "ys", "fhx", "fhy"):

@@ -33,7 +33,7 @@ from aiohttp import WSMsgType, web
 
 from ..keys import ScenarioError
 from ..live.monitor import RATE as STREAM_RATE  # Hz: state messages to the page
-from .session import SESSION_FILES, Session, hand_columns
+from .session import SESSION_FILES, Session
 
 __all__ = ["Console", "CONTROLS", "STREAM_RATE", "TOKEN_COOKIE", "make_app"]
 
@@ -280,6 +280,7 @@ class Console:
 
 def _geometry(scenario):
     from ..models.arm_setup import arm_setup
+    from ..models.arms import make_arm_data
     from ..models.environment import normal_axis
 
     sim = scenario["simulation"]
@@ -294,8 +295,9 @@ def _geometry(scenario):
         pts = _rest_points(arm)
         bases[side] = (pts[0, :l].tolist(), np.asarray(arm.x0)[:l].tolist(),
                        float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1))))
-    return {"l": l, "dt": float(sim["dt"]), "columns": hand_columns(l), "wall": wall,
-            "reach": bases["master"][2], "arms": arms, "bases": bases}
+    data = {side: make_arm_data(arm.model) for side, arm in arms.items()}  # for _arm_points
+    return {"l": l, "dt": float(sim["dt"]), "wall": wall, "reach": bases["master"][2],
+            "arms": arms, "data": data, "bases": bases}
 
 
 def _rest_points(arm):
@@ -307,15 +309,14 @@ def _rest_points(arm):
 def _arm_points(console, st):
     """Each arm's joint positions from its joint angles in the state, as displacements
     from its start tip (the frame of the trace's positions)."""
-    from ..models.arms import joint_positions, make_arm_data
+    from ..models.arms import joint_positions
 
     geo = console.views()
     out = []
     for side, prefix in (("master", "qm"), ("slave", "qs")):
         arm = geo["arms"][side]
-        data = geo.setdefault(f"data_{side}", make_arm_data(arm.model))
         q = np.array([st.get(f"{prefix}{i + 1}") or 0.0 for i in range(arm.n)])
-        pts = np.asarray(joint_positions(arm.model, q, data))[:, :geo["l"]]
+        pts = np.asarray(joint_positions(arm.model, q, geo["data"][side]))[:, :geo["l"]]
         out.append((pts - np.asarray(arm.x0)[:geo["l"]]).round(6).tolist())
     return out
 

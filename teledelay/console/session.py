@@ -28,10 +28,11 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from ..live.loopback import STOP_GRACE
+
 __all__ = ["Session", "SESSION_FILES", "hand_columns"]
 
 SESSION_FILES = ("trace.csv", "metrics.json", "scenario.toml", "loop.json", "operator.csv")
-STOP_GRACE = 10.0  # s a station gets to stop after SIGINT before it is killed
 
 
 def hand_columns(l):
@@ -65,8 +66,6 @@ class Session:
         self.columns = {"master": None, "slave": None}
         self.ended = {"master": None, "slave": None}
         self.lock = threading.Lock()
-        self.hand_sent = 0
-        self.hand_dropped = 0
         self.last_hand = np.zeros(self.l)
         self.on_sample = None  # called (from a reader thread) at each master sample
         stations = self.folder / "stations"
@@ -172,26 +171,23 @@ class Session:
 
     def hand(self, x):
         """Pass the position ``x`` (l,) on to the master station; never waits (a
-        position the pipe has no room for is dropped and counted)."""
+        position the pipe has no room for is dropped: the next one supersedes it)."""
         x = np.asarray(x, dtype=np.float64)
         line = (",".join(repr(float(v)) for v in x) + "\n").encode()
         try:
             os.write(self.hand_fd, line)
-        except BlockingIOError:
-            self.hand_dropped += 1
+        except OSError:  # no room (BlockingIOError), or the station has gone
             return
-        except OSError:
-            return
-        self.hand_sent += 1
         self.last_hand = x
 
     # ------------------------------------------------------------------ the end
 
     def stop(self):
         """Stop both stations after their sample in progress, and wait for them (a
-        station that does not stop within :data:`STOP_GRACE` is killed). SIGTERM, which a
-        station handles as Ctrl-C once it runs, and which ends it at once before that
-        (SIGINT may be ignored in a console started in the background)."""
+        station that does not stop within ``STOP_GRACE``, as ``teledelay live`` gives,
+        is killed). SIGTERM, which a station handles as Ctrl-C once it runs, and which
+        ends it at once before that (SIGINT may be ignored in a console started in the
+        background)."""
         for p in self.procs.values():
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)

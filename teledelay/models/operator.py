@@ -44,8 +44,9 @@ import numpy as np
 
 from .._jit import inline_kernel, kernel
 
-__all__ = ["Operator", "REFERENCES", "INTERPOLATIONS", "make_operator", "operator_from_section", "hand_reference",
-           "hand_reference_axis", "hand_force", "reference_extremes", "waypoint_rows"]
+__all__ = ["Operator", "REFERENCES", "INTERPOLATIONS", "make_operator", "operator_from_section",
+           "hand_reference", "hand_reference_axis", "hand_force", "reference_extremes",
+           "waypoint_rows"]
 
 REFERENCES = ("step", "ramp", "smooth", "sine", "waypoints", "none", "recorded")
 INTERPOLATIONS = ("hold", "linear")

@@ -4,11 +4,10 @@ import copy
 import functools
 import json
 import math
-import os
 
 from ..keys import ScenarioError
 from ..models.operator import operator_from_section, reference_extremes
-from ..recording import load_recording, resolve_path
+from ..recording import load_recording, resolve_path, version
 from .arms import check_reach, resolve_arms
 from .schema import MAX_DELAY_SAMPLES, MAX_SAMPLES
 
@@ -63,8 +62,7 @@ def _check_recording(op, folder, l):
                             "session")
     op["file"] = resolve_path(op["file"], folder)
     load_recording(op["file"], l)
-    st = os.stat(op["file"])
-    return st.st_size, st.st_mtime_ns
+    return version(op["file"])
 
 
 @functools.lru_cache(maxsize=256)
