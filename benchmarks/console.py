@@ -31,6 +31,25 @@ import time
 
 import numpy as np
 
+# the stream counted inside the page: its state messages and their size (forwarding each
+# frame to this process through the browser's debugging protocol would cost the browser
+# and this process a share of a core, on the same two cores as the loop)
+COUNTER = r"""
+window.__stream = { n: 0, bytes: 0 };
+const Native = window.WebSocket;
+window.WebSocket = function (...args) {
+  const ws = new Native(...args);
+  ws.addEventListener("message", (ev) => {
+    if (ev.data.startsWith('{"type": "state"') || ev.data.startsWith('{"type":"state"')) {
+      window.__stream.n += 1;
+      window.__stream.bytes += ev.data.length;
+    }
+  });
+  return ws;
+};
+window.WebSocket.prototype = Native.prototype;
+"""
+
 PROBE = r"""
 () => {
   window.__probe = { events: [], frames: [] };
@@ -71,12 +90,12 @@ def children(pid):
     return found
 
 
-def browser_pids():
-    """The processes of Chromium (headless) now."""
+def browser_pids(names=("chrom", "headless_shell")):
+    """The processes of Chromium (headless) now (or of the commands named ``names``)."""
     found = []
     for task in pathlib.Path("/proc").glob("[0-9]*"):
         try:
-            if (task / "comm").read_text().strip().startswith(("chrom", "headless_shell")):
+            if (task / "comm").read_text().strip().startswith(names):
                 found.append(int(task.name))
         except OSError:
             continue
@@ -117,24 +136,15 @@ def main(argv=None):
                              str(args.duration + 60)] + (["--realtime"] if args.realtime else []),
                             stdout=subprocess.PIPE, text=True)
     url = proc.stdout.readline().strip().split(" ", 1)[1]
-    frames = {"n": 0, "bytes": 0}
     try:
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=chromium, headless=True,
                                          args=["--no-sandbox"])
             page = browser.new_page(viewport={"width": 1180, "height": 900})
-
-            def on_socket(ws):
-                def on_frame(payload):
-                    if '"type": "state"' in payload[:40] or '"type":"state"' in payload[:40]:
-                        frames["n"] += 1
-                        frames["bytes"] += len(payload)
-                ws.on("framereceived", on_frame)
-
-            page.on("websocket", on_socket)
+            page.add_init_script(COUNTER)
             page.goto(url)
             page.wait_for_function("window.teledelay.connected")
-            session_loop = run_session(page, proc, tmp, args.duration, frames)
+            session_loop = run_session(page, proc, tmp, args.duration)
             say("console, page open", session_loop)
 
             print("2. pointer to display, delay 0 each way")
@@ -164,7 +174,7 @@ def main(argv=None):
     return 0
 
 
-def run_session(page, proc, tmp, duration, frames):
+def run_session(page, proc, tmp, duration):
     """One session of ``duration`` s with the page streaming; prints the stream's and the
     processes' figures, returns the session's ``loop.json``."""
     page.evaluate("window.teledelay.start()")
@@ -172,8 +182,10 @@ def run_session(page, proc, tmp, duration, frames):
                            timeout=90000)
     stations = children(proc.pid)
     browser = browser_pids()
-    cpu0 = {p: cpu_seconds(p) for p in [proc.pid] + stations + browser}
-    n0, b0, t0 = frames["n"], frames["bytes"], time.monotonic()
+    driver = [p for p in browser_pids(("node",)) if p in children(os.getpid())]
+    cpu0 = {p: cpu_seconds(p) for p in [proc.pid] + stations + browser + driver}
+    n0, b0 = page.evaluate("[window.__stream.n, window.__stream.bytes]")
+    t0 = time.monotonic()
     x0, y0 = page.evaluate("window.teledelay.toScreen([0, 0])")
     x1, y1 = page.evaluate("window.teledelay.toScreen([0.17, 0])")
     page.mouse.move(x0, y0)
@@ -183,12 +195,15 @@ def run_session(page, proc, tmp, duration, frames):
         page.mouse.move(x0 + (x1 - x0) * i / steps, y0 + (y1 - y0) * i / steps)
         time.sleep(1 / 60)
     page.mouse.up()
+    # polled 4 times a second, not at every animation frame (the default): the wait
+    # itself would be work for the page
     page.wait_for_function(f"window.teledelay.state.t > {duration - 0.5}",
-                           timeout=int(duration * 4000))
+                           timeout=int(duration * 4000), polling=250)
     wall = time.monotonic() - t0
     cpu = {p: cpu_seconds(p) - c for p, c in cpu0.items() if pathlib.Path(f"/proc/{p}").exists()}
-    rate = (frames["n"] - n0) / wall
-    size = (frames["bytes"] - b0) / wall
+    n1, b1 = page.evaluate("[window.__stream.n, window.__stream.bytes]")
+    rate = (n1 - n0) / wall
+    size = (b1 - b0) / wall
     page.evaluate("window.teledelay.stop()")
     page.wait_for_function("document.getElementById('status').textContent.startsWith('idle')",
                            timeout=120000)
@@ -197,7 +212,8 @@ def run_session(page, proc, tmp, duration, frames):
           f"core; stations " + ", ".join(f"{cpu[p] / wall * 100:.1f} %" for p in stations
                                           if p in cpu)
           + f"; the browser (Chromium, {len(browser)} processes) "
-            f"{sum(cpu.get(p, 0.0) for p in browser) / wall * 100:.1f} %")
+            f"{sum(cpu.get(p, 0.0) for p in browser) / wall * 100:.1f} %; the test's driver "
+            f"(Playwright) {sum(cpu.get(p, 0.0) for p in driver) / wall * 100:.1f} %")
     folder = sorted((tmp / "sessions").glob("session-*"))[-1]
     return json.loads((folder / "loop.json").read_text())
 

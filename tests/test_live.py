@@ -19,6 +19,7 @@ import teledelay
 from teledelay.channel.models import make_schedules
 from teledelay.live.channel import EmulatedChannel
 from teledelay.live.loopback import read_station_csv, free_ports
+from teledelay.live.station import PHASES
 from teledelay.live.wire import DATA, HEADER, decode, encode, parse_address
 from teledelay.metrics import METRIC_NAMES
 from teledelay.scenario import load_scenario
@@ -109,6 +110,11 @@ def test_live_loopback_paper_fig3_is_complete_and_matches_the_simulation(tmp_pat
         assert s["period_p50"] <= s["period_p99"] <= s["period_max"]
         # the mean period over the run is the scenario's, whatever the load
         assert abs(s["period_mean"] - 1e-3) < 2e-4
+        # the station's own work, phase by phase: each phase of every sample took a
+        # positive time, and no phase took longer than the whole sample
+        assert list(s["work"]) == list(PHASES)
+        for phase, w in s["work"].items():
+            assert 0.0 < w["p50"] <= w["p99"] <= s["compute_p99"], (side, phase, w)
     for direction in ("forward", "backward"):
         d = loop[direction]
         assert d["sent"] == 3000

@@ -269,7 +269,7 @@ def _timing(part, station):
     out = {k: part[k] for k in keys}
     out.update({k: part[k] for k in part if k not in keys})
     out.update({k: station.get(k) for k in ("warm_up_time", "sync_time", "tripped_samples",
-                                            "scheduling")})
+                                            "scheduling", "work")})
     return out
 
 

@@ -81,6 +81,8 @@ COMPLETED, NON_FINITE, SPEED, FORCE, TORQUE, INTERRUPTED = STATUS  # one vocabul
 _GROUPS = {"master": ("t", "xm", "fh", "fm", "vm", "qm"),
            "slave": ("t", "xs", "fs", "fe", "vs", "qs")}
 _FORCE_GROUPS = {"master": ("fh", "fm"), "slave": ("fs", "fe")}
+# the phases of a sample, in order (``loop.json``'s ``work``: each one's duration)
+PHASES = ("receive", "sense", "channel", "step", "send", "record", "checks", "command")
 
 
 def side_columns(trace_layout, side):
@@ -208,6 +210,8 @@ class Station:
                         Monitor(monitor_fd, side, self.columns, self.dt))
         self.starts = np.zeros(self.n)
         self.ends = np.zeros(self.n)
+        # when each phase of a sample ended (monotonic clock): the station's own work
+        self.marks = np.zeros((self.n, len(PHASES)))
         self.latency = np.zeros(self.n + 16)
         self.k = 0
         self.sent = 0
@@ -368,6 +372,7 @@ class Station:
             wait_until(start + k * dt, self.spin)
             t0 = now()
             self.starts[k] = t0
+            mark = self.marks[k]
             while True:
                 got = ep.receive_stamped()
                 if got is None:
@@ -378,6 +383,7 @@ class Station:
                 x_h = self.hand_input.poll()
                 if x_h is not None:
                     self.hand.apply(k, t, x_h)
+            mark[0] = now()
             # 1. sensors at t_k: the device as the schedule's plant (its accelerometer,
             # or a backward difference of qd where it has none)
             plant_sense(plant, t, meas, x_now, xd_now)
@@ -385,6 +391,7 @@ class Station:
             self.last_q, self.last_qd = q, qd
             if self.fault_at is not None and k == self.fault_at:
                 force[0] = math.nan
+            mark[1] = now()
             # 2. what the emulated channel releases, and the watchdog
             rx, stamp, scheduled = self.channel.receive(k)
             lag = (scheduled - stamp) * dt if scheduled >= 0 else 0.0
@@ -392,6 +399,7 @@ class Station:
             if now_tripped and not tripped:
                 self.trips += 1
             tripped = now_tripped
+            mark[2] = now()
             # 3. the half
             row = self.rows[k]
             try:
@@ -412,6 +420,7 @@ class Station:
                                 f"(t = {t:.3f} s): {exc}; safe state (zero force, gravity "
                                 "held), stopped")
                 break
+            mark[3] = now()
             if tripped:
                 self.tripped_samples += 1
                 tau[:] = self._gravity(q, qd)
@@ -422,10 +431,12 @@ class Station:
                 f_out = cmd.force
             ep.send(encode(DATA, k, now() + self.offset, cmd.packet))
             self.sent += 1
+            mark[4] = now()
             self._record(row, t, x_now, xd_now, force, f_out, g, off, q, c_sig, nsig,
                          cmd.signals, c_rx, stamp, c_wd, 1.0 if tripped else 0.0, master)
             self._watched(k, row)
             self.k = k + 1
+            mark[5] = now()
             # the envelope and the device's limits, on the sample just recorded, before
             # the torque reaches the device
             ended = None
@@ -445,6 +456,7 @@ class Station:
                                    ", or beyond the device's declared limits")
                                 + "); safe state (zero force, gravity held), stopped")
                 break
+            mark[6] = now()
             # the torque over the period (a tripped watchdog: the safe state), then the
             # period itself
             if tripped:
@@ -452,7 +464,7 @@ class Station:
             else:
                 dev.command(tau)
             dev.advance(dt)
-            self.ends[k] = now()
+            self.ends[k] = mark[7] = now()
         if self.monitor is not None:
             self.monitor.end(self.status, self.message)
         for _ in range(3):  # a datagram may be lost: said three times
@@ -512,6 +524,13 @@ class Station:
                   "compute_p99": stat(ends - starts, lambda v: np.percentile(v, 99)),
                   "start_lateness_max": stat(starts - (self.start + np.arange(n) * self.dt),
                                              np.max)}
+        # each phase's duration over the samples that ran every phase
+        marks = self.marks[:n]
+        full = marks[:, -1] > 0
+        spans = np.diff(np.column_stack([starts[full], marks[full]]), axis=1)
+        work = {name: {"p50": stat(spans[:, i], np.median),
+                       "p99": stat(spans[:, i], lambda v: np.percentile(v, 99))}
+                for i, name in enumerate(PHASES)}
         ch = self.channel
         lat = self.latency[:min(ch.received, self.latency.size)]
         gaps = (ch.newest + 1 - ch.received) if ch.newest >= 0 else 0
@@ -528,7 +547,7 @@ class Station:
         send = {"direction": "forward" if self.side == "master" else "backward",
                 "sent": int(self.sent), "send_errors": int(self.endpoint.send_errors)}
         return {"side": self.side, "status": self.status, "message": self.message,
-                self.side: timing, "receive": receive, "send": send,
+                self.side: timing, "work": work, "receive": receive, "send": send,
                 "clock_offset": self.sync.offset if self.sync else 0.0,
                 "clock": self.sync.as_dict() if self.sync else None,
                 "warm_up_time": self.warm_up_time, "sync_time": self.sync_time,
