@@ -102,6 +102,25 @@ def browser_pids(names=("chrom", "headless_shell")):
     return found
 
 
+def unboost(pids):
+    """Set the threads of ``pids`` that run at a negative nice value to nice 0; returns
+    how many. Chromium raises the priority of its browser, I/O and compositor threads
+    to nice -8 where it may, that is when it runs as root (as here, and in CI); run by
+    a person, as a user, it may not, and they stay at 0. Without this the page's
+    threads would outweigh the stations' 6.5 to 1 under the fair scheduler."""
+    changed = 0
+    for pid in pids:
+        for task in pathlib.Path(f"/proc/{pid}/task").glob("[0-9]*"):
+            try:
+                tid = int(task.name)
+                if os.getpriority(os.PRIO_PROCESS, tid) < 0:
+                    os.setpriority(os.PRIO_PROCESS, tid, 0)
+                    changed += 1
+            except OSError:
+                continue
+    return changed
+
+
 def live_figures(duration, out, realtime):
     subprocess.run([sys.executable, "-m", "teledelay.cli", "live", "paper-fig3", "--set",
                     f"simulation.duration={duration}", "--out", str(out)]
@@ -122,6 +141,9 @@ def main(argv=None):
     parser.add_argument("--duration", type=float, default=20.0, help="s per run (default 20)")
     parser.add_argument("--realtime", action="store_true",
                         help="both runs' stations under SCHED_FIFO (--realtime)")
+    parser.add_argument("--boosted-browser", action="store_true",
+                        help="leave the browser's threads at the priority Chromium gives "
+                             "them as root (default: nice 0, as a user's browser runs)")
     args = parser.parse_args(argv)
     from playwright.sync_api import sync_playwright
 
@@ -144,7 +166,8 @@ def main(argv=None):
             page.add_init_script(COUNTER)
             page.goto(url)
             page.wait_for_function("window.teledelay.connected")
-            session_loop = run_session(page, proc, tmp, args.duration)
+            boost = not args.boosted_browser
+            session_loop = run_session(page, proc, tmp, args.duration, boost)
             say("console, page open", session_loop)
 
             print("2. pointer to display, delay 0 each way")
@@ -174,7 +197,7 @@ def main(argv=None):
     return 0
 
 
-def run_session(page, proc, tmp, duration):
+def run_session(page, proc, tmp, duration, unboosted=True):
     """One session of ``duration`` s with the page streaming; prints the stream's and the
     processes' figures, returns the session's ``loop.json``."""
     page.evaluate("window.teledelay.start()")
@@ -182,6 +205,8 @@ def run_session(page, proc, tmp, duration):
                            timeout=90000)
     stations = children(proc.pid)
     browser = browser_pids()
+    if unboosted:
+        print(f"  the browser's threads at nice -8 set to 0: {unboost(browser)}")
     driver = [p for p in browser_pids(("node",)) if p in children(os.getpid())]
     cpu0 = {p: cpu_seconds(p) for p in [proc.pid] + stations + browser + driver}
     n0, b0 = page.evaluate("[window.__stream.n, window.__stream.bytes]")

@@ -50,7 +50,7 @@ from numba.core import types as numba_types
 
 __all__ = ["kernel", "inline_kernel", "allocating_kernel", "loop_kernel", "cache_dir",
            "dependency_stamp", "types_stamp", "foreign_types", "announce_compilation",
-           "jit_disabled",
+           "jit_disabled", "bind",
            "STALE_AFTER_DAYS"]
 
 _PACKAGE = pathlib.Path(__file__).resolve().parent
@@ -354,6 +354,23 @@ def jit_disabled():
     """Whether numba runs the kernels as plain Python (``NUMBA_DISABLE_JIT`` set to a
     non-zero integer, as numba reads it)."""
     return bool(numba.config.DISABLE_JIT)
+
+
+def bind(dispatcher, *args):
+    """The compiled entry of ``dispatcher`` for the types of ``args``, to call from Python.
+
+    A call through numba's dispatcher types every argument first, each array of each
+    named tuple: for the paper's arm plant (35 arrays) that is 9 us, against 0.7 us for
+    the sense kernel itself; for a controller half's step, 14 of 19 us. A kernel called
+    once per sample from Python (a live station, a device) calls its entry instead,
+    typed here once. The entry does not check its arguments: every later call must pass
+    arguments of exactly these types (the caller's own state and buffers, never the
+    user's arrays). Compiled, or loaded from the cache, as the dispatcher would; with
+    ``NUMBA_DISABLE_JIT`` it is the Python function itself.
+    """
+    if jit_disabled() or not hasattr(dispatcher, "compile"):
+        return dispatcher
+    return dispatcher.compile(tuple(numba.typeof(a) for a in args))
 
 
 def _without_runtime():

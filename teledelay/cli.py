@@ -303,7 +303,9 @@ def _cmd_station(args):
     from .scenario import load_scenario, scenario_label
 
     stop = StopFlag().install()  # from here on Ctrl-C stops the loop cleanly
-    if os.environ.get("TELEDELAY_STOP_WITH_PARENT") == "1":
+    from .live.loopback import STOP_WITH_PARENT
+
+    if os.environ.get(STOP_WITH_PARENT) == "1":
         _stop_with_parent()
     try:
         listen = parse_address(args.listen, "--listen")

@@ -6,9 +6,12 @@ only completeness and sanity (every sample run, every key present, finite figure
 
 import json
 import math
+import os
+import pathlib
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -124,6 +127,9 @@ def test_live_loopback_paper_fig3_is_complete_and_matches_the_simulation(tmp_pat
         for key in ("network_latency_mean", "network_latency_p99"):
             assert math.isfinite(d[key]) and -0.01 < d[key] < 0.4, (direction, key, d[key])
     assert loop["clock"]["synced"] is True and loop["clock"]["exchanges"] > 0
+    for side in ("master", "slave"):  # a short slice, or the reason there is none
+        sched = loop[side]["scheduling"]
+        assert sched == "fair, slice 0.1 ms" or "no short slice" in sched, sched
     assert math.isfinite(loop["clock_offset"]) and abs(loop["clock_offset"]) < 0.05
     # the watchdog's count is the trips its stations recorded (rising edges of their
     # watchdog column), whatever the load made them
@@ -254,6 +260,91 @@ def test_a_port_in_use_is_refused_in_one_line(tmp_path):
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and "--listen" in lines[0], lines
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux's fair scheduler")
+def test_a_short_slice_is_asked_for_the_calling_thread_only():
+    from teledelay.live.clock import SLICE, request_slice, slice_now
+
+    try:
+        before = slice_now()
+    except OSError as exc:
+        pytest.skip(str(exc))
+    got = {}
+
+    def station_thread():
+        try:
+            got["said"] = request_slice()
+        except OSError as exc:  # a kernel before 6.12: refused, in words
+            got["error"] = str(exc)
+        got["after"] = slice_now()
+
+    thread = threading.Thread(target=station_thread)
+    thread.start()
+    thread.join()
+    if "error" in got:
+        assert "slice" in got["error"] and got["after"] == before
+    else:
+        assert got["said"] == "fair, slice 0.1 ms"
+        assert got["after"] == round(SLICE * 1e9) != before
+    assert slice_now() == before  # this thread's own slice is untouched
+
+
+def _children(pid):
+    found = []
+    for task in pathlib.Path("/proc").glob("[0-9]*"):
+        try:
+            if int((task / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
+                found.append(int(task.name))
+        except (OSError, ValueError, IndexError):
+            continue
+    return found
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux's parent-death signal")
+def test_a_killed_live_takes_its_stations_with_it(tmp_path):
+    out = tmp_path / "live"
+    proc = subprocess.Popen([sys.executable, "-m", "teledelay.cli", "live", "paper-fig3",
+                             "--out", str(out)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    stations = []
+    try:
+        logs = [out / "stations" / f"{side}.log" for side in ("master", "slave")]
+        until = time.monotonic() + 120
+        while time.monotonic() < until and not all(
+                p.is_file() and "running" in p.read_text() for p in logs):
+            time.sleep(0.1)
+        stations = _children(proc.pid)
+        assert len(stations) == 2
+        proc.kill()  # SIGKILL: nothing of live runs after it
+        proc.wait()
+        # each station is told (SIGTERM) when its parent ends: it stops after the sample
+        # in progress and writes what it recorded (the 20 s scenario is far from its end)
+        until = time.monotonic() + 60
+        while time.monotonic() < until and any(pathlib.Path(f"/proc/{p}").exists()
+                                                and "Z" not in _state(p) for p in stations):
+            time.sleep(0.1)
+        assert not any(pathlib.Path(f"/proc/{p}").exists() and "Z" not in _state(p)
+                       for p in stations)
+        for side in ("master", "slave"):
+            loop = json.loads((out / "stations" / side / "loop.json").read_text())
+            assert loop["status"] == "interrupted" and 0 < loop[side]["samples"] < 20000
+    finally:
+        for p in stations:
+            try:
+                os.kill(p, signal.SIGKILL)
+            except OSError:
+                pass
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def _state(pid):
+    try:
+        return pathlib.Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return "gone"
 
 
 def test_sigint_stops_both_stations_and_keeps_what_was_recorded(tmp_path):

@@ -56,7 +56,7 @@ class Session:
 
     def __init__(self, scenario, source, controller, overrides, folder, watchdog=None,
                  sync_timeout=60.0, realtime=False):
-        from ..live.loopback import free_ports, station_command
+        from ..live.loopback import free_ports, station_command, station_env
 
         self.scenario = scenario
         self.folder = pathlib.Path(folder)
@@ -74,7 +74,7 @@ class Session:
                                realtime=realtime)
         ports = free_ports(2)
         # a station never outlives its console, however the console ends (Linux)
-        env = dict(os.environ, PYTHONUNBUFFERED="1", TELEDELAY_STOP_WITH_PARENT="1")
+        env = station_env()
         hand_r, hand_w = os.pipe()
         self.procs, self.logs, readers = {}, {}, {}
         try:
@@ -90,7 +90,7 @@ class Session:
                     station_command(side, args, ports, stations / side, watchdog,
                                     sync_timeout, extra),
                     stdout=self.logs[side], stderr=subprocess.STDOUT, env=env,
-                    pass_fds=fds)
+                    pass_fds=fds, start_new_session=True)
                 os.close(mon_w)
                 readers[side] = mon_r
         finally:

@@ -2,6 +2,7 @@
 
 import numpy as np
 
+from .._jit import bind
 from ..controllers.base import make_meas
 from ..plants.rigid import make_rigid_arm, rigid_advance, rigid_command, rigid_sense
 from .base import Device, DeviceLimits, DeviceState
@@ -35,6 +36,9 @@ class SimulatedArm(Device):
         self._x, self._xd = np.zeros(self.task_dim), np.zeros(self.task_dim)
         self._k = 0
         self._sensed = -1  # the sample the plant's tip and force were last sensed at
+        self._tau = np.zeros(self.n_joints)
+        # the plant's kernels typed once, on this arm's own state and buffers
+        self._kernels = None
         env = loop.envelope
         self.limits = DeviceLimits(np.full(self.n_joints, np.inf), float(env.max_force),
                                    float(env.max_speed))
@@ -53,8 +57,16 @@ class SimulatedArm(Device):
         return DeviceState(m.q.copy(), m.qd.copy(), m.qdd.copy(), self._x.copy(),
                            self._xd.copy(), m.force.copy())
 
+    def _bound(self):
+        if self._kernels is None:
+            p, t = self.plant, float(self.time)
+            self._kernels = (bind(rigid_sense, p, t, self._meas, self._x, self._xd),
+                             bind(rigid_command, p, self._tau, self._meas),
+                             bind(rigid_advance, p, t))
+        return self._kernels
+
     def _sense(self):
-        rigid_sense(self.plant, self.time, self._meas, self._x, self._xd)
+        self._bound()[0](self.plant, float(self.time), self._meas, self._x, self._xd)
         self._sensed = self._k
 
     def command(self, tau):
@@ -62,13 +74,14 @@ class SimulatedArm(Device):
         # first when no read came since the last advance
         if self._sensed != self._k:
             self._sense()
-        rigid_command(self.plant, np.ascontiguousarray(tau, dtype=np.float64), self._meas)
+        self._tau[:] = tau  # the kernel's own buffer (the caller's array is checked by it)
+        self._bound()[1](self.plant, self._tau, self._meas)
 
     def advance(self, dt):
         if abs(dt - self.dt) > 1e-12 * self.dt:
             raise ValueError(f"a simulated arm advances by its period {self.dt!r} s, "
                              f"not {dt!r}")
-        rigid_advance(self.plant, self.time)
+        self._bound()[2](self.plant, float(self.time))
         self._k += 1
 
     def prepare(self):

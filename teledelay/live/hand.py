@@ -26,6 +26,7 @@ pipe, one line ``x,y`` (or ``x,y,z``) each, without ever blocking the loop, and 
 what is not a finite position within :data:`LIMIT` of the start pose.
 """
 
+import math
 import os
 
 import numpy as np
@@ -148,7 +149,7 @@ class HandInput:
             self.refused += 1
             return None
         if x.shape != (self.l,) or not np.all(np.isfinite(x)) or \
-                not float(np.sqrt(x @ x)) <= self.limit:
+                not math.hypot(*x) <= self.limit:  # hypot: no overflow for 1e200
             self.refused += 1
             return None
         return x

@@ -32,10 +32,28 @@ import numpy as np
 from .station import EXIT_INTERRUPTED, STATION_FILES
 
 __all__ = ["LIVE_FILES", "run_live", "free_ports", "merge_traces", "station_command",
-           "finish_live", "read_station_csv"]
+           "station_env", "finish_live", "read_station_csv", "STOP_WITH_PARENT"]
 
 LIVE_FILES = ("trace.csv", "metrics.json", "scenario.toml", "plot.png", "loop.json")
 STOP_GRACE = 10.0  # s a station gets to stop after SIGINT before it is killed
+# set in a station's environment by the process that starts it: the station asks to be
+# stopped (SIGTERM) when that process ends, however it ends
+STOP_WITH_PARENT = "TELEDELAY_STOP_WITH_PARENT"
+
+
+def station_env(**extra):
+    """The environment of a station started by ``live`` or the console.
+
+    Its output unbuffered (its log is read as it runs), and :data:`STOP_WITH_PARENT`
+    set, so that it never outlives its parent. The station is also started in a
+    session of its own (``start_new_session``): on Linux each session is a group of its
+    own for the fair scheduler (autogroups), so the two stations are weighed as two
+    light groups rather than one with their parent, and on waking they are run before
+    a busy group's tasks (a browser's, on the console: on two cores, 19-51 deadline
+    misses in 20000 instead of 507-2002, ``benchmarks/console.py``). The parent passes
+    Ctrl-C on to them itself.
+    """
+    return dict(os.environ, PYTHONUNBUFFERED="1", **{STOP_WITH_PARENT: "1"}, **extra)
 
 
 def free_ports(count, host="127.0.0.1"):
@@ -122,14 +140,13 @@ def _run_live(args, scenario, out, watchdog, sync_timeout, stream, stop):
     procs = {}
     try:
         stations.mkdir(parents=True, exist_ok=True)
-        env = dict(os.environ)
-        env.setdefault("PYTHONUNBUFFERED", "1")
+        env = station_env()
         for side in ("master", "slave"):
             folder = stations / side
             log = open(stations / f"{side}.log", "w")
             procs[side] = (subprocess.Popen(
                 station_command(side, args, ports, folder, watchdog, sync_timeout),
-                stdout=log, stderr=subprocess.STDOUT, env=env), log)
+                stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True), log)
         duration = scenario["simulation"]["duration"]
         deadline = time.monotonic() + 2 * sync_timeout + 2.0 * duration + 60.0
         signalled = killed_at = None

@@ -63,7 +63,7 @@ import numpy as np
 from ..schedule import STATUS, is_stable
 from ..recording import write_rows
 from .channel import EmulatedChannel
-from .clock import master_sync, now, slave_sync, wait_until
+from .clock import master_sync, now, request_slice, slave_sync, wait_until
 from .hand import HandInput, LiveHand
 from .monitor import Monitor
 from .wire import BYE, DATA, Endpoint, decode, encode
@@ -295,6 +295,11 @@ class Station:
                                    stop=stop)
         self.sync_time = now() - began - self.warm_up_time
         restore = self._enter_realtime() if self.realtime else None
+        if restore is None:
+            try:
+                self.scheduling = request_slice()
+            except OSError as exc:
+                self.scheduling = f"{self.scheduling} (no short slice: {exc})"
         try:
             return self._loop(ep, stop)
         finally:
