@@ -20,6 +20,11 @@ import urllib.request
 import numpy as np
 import pytest
 
+# one worker runs them all, in order (with pytest-xdist's --dist loadgroup, as the
+# README's test command gives it): they share the module's console and browser, and two
+# live sessions at once would load the stations
+pytestmark = pytest.mark.xdist_group("browser")
+
 WALL = 0.14  # m: paper-fig3's environment.wall_x
 FIGURE = pathlib.Path(__file__).resolve().parents[1] / "docs" / "figures" / "console.png"
 
@@ -62,17 +67,32 @@ def console(tmp_path_factory):
         page = browser.new_page(viewport={"width": 1180, "height": 900})
         page.goto(url)
         page.wait_for_function("window.teledelay && window.teledelay.connected", timeout=30000)
-        yield {"url": url, "page": page, "out": out, "proc": proc}
+        yield {"url": url, "page": page, "out": out, "proc": proc, "browser": browser}
         browser.close()
     proc.terminate()
     proc.wait(timeout=60)
+
+
+@pytest.fixture(autouse=True)
+def _stopped_after(request):
+    """Whatever a test leaves running (a failed one), stopped before the next."""
+    yield
+    if "console" in request.fixturenames:
+        try:
+            request.getfixturevalue("console")["page"].evaluate("window.teledelay.stop()")
+        except Exception:  # the page is gone: nothing runs there
+            pass
 
 
 def _state(page):
     return page.evaluate("window.teledelay.state")
 
 
-def _start(page):
+def _start(page, reset=True):
+    # from the scenario's own values: a test never inherits another's settings (the
+    # console keeps a good value for the next session, and tests share a console)
+    if reset:
+        assert page.evaluate("window.teledelay.reset()") is None
     assert page.evaluate("window.teledelay.start()") is None
     # the stations load, align their clocks and stream their first samples
     page.wait_for_function("window.teledelay.state && window.teledelay.state.k > 50",
@@ -81,6 +101,38 @@ def _start(page):
 
 def _stop(page):
     assert page.evaluate("window.teledelay.stop()") is None
+
+
+def _stream_from(page, t, seconds=1.0):
+    """The states streamed over ``seconds`` of the page's clock once the session has
+    reached ``t`` (s of the loop), every 50 ms."""
+    _wait_time(page, t)
+    seen = []
+    until = time.monotonic() + seconds
+    while time.monotonic() < until:
+        seen.append(_state(page))
+        time.sleep(0.05)
+    return seen
+
+
+def _drag(page, view, frm, to, steps=40, seconds=1.0):
+    """Press at task point ``frm`` in ``view`` ("top", "side"), move to ``to`` in
+    ``steps`` over ``seconds``, let go; then wait until the stream shows the hand at
+    ``to`` (within a pixel of the view), and return that state."""
+    a = page.evaluate(f"window.teledelay.toScreen({frm}, '{view}')")
+    b = page.evaluate(f"window.teledelay.toScreen({to}, '{view}')")
+    page.mouse.move(*a)
+    page.mouse.down()
+    for i in range(1, steps + 1):
+        page.mouse.move(a[0] + (b[0] - a[0]) * i / steps, a[1] + (b[1] - a[1]) * i / steps)
+        time.sleep(seconds / steps)
+    page.mouse.up()
+    axes = "xyz"[:len(to)]
+    near = " && ".join(f"Math.abs(s.{c}h - ({v})) < 2e-3" for c, v in zip(axes, to)
+                       if not (view == "top" and c == "z") and not (view == "side" and c == "y"))
+    page.wait_for_function(f"(() => {{ const s = window.teledelay.state; return s && {near}; }})()",
+                           timeout=10000)
+    return page.evaluate("window.teledelay.state")
 
 
 def _wait_time(page, t, timeout=120):
@@ -100,7 +152,10 @@ def test_a_request_without_the_token_gets_403_and_a_foreign_origin_is_refused(co
             urllib.request.urlopen(base + path, timeout=10)
         assert err.value.code == 403, path
     with pytest.raises(urllib.error.HTTPError) as err:
-        urllib.request.urlopen(base + "/?token=" + token[:-1] + "x", timeout=10)
+        # a wrong token: the last character changed (to another one: a token may end
+        # in any character of its alphabet)
+        urllib.request.urlopen(base + "/?token=" + token[:-1] + ("y" if token[-1] != "y"
+                                                                   else "z"), timeout=10)
     assert err.value.code == 403
     assert urllib.request.urlopen(console["url"], timeout=10).status == 200
 
@@ -177,7 +232,7 @@ def test_a_bad_value_is_refused_in_the_page_and_the_loop_runs_on(console):
     assert page.evaluate("window.teledelay.set('delay.forward', 0.2)") is None
     assert page.evaluate("window.teledelay.error") is None
     _stop(page)
-    _start(page)
+    _start(page, reset=False)
     s = _wait_time(page, 1.0)
     assert s["delay_forward"] == pytest.approx(0.2) and s["delay_backward"] == pytest.approx(0.4)
     _stop(page)
@@ -188,23 +243,12 @@ def test_a_drag_to_the_wall_presses_the_slave_on_it_and_the_session_replays(cons
     page = console["page"]
     _start(page)
     # drag the hand from the master's tip to 3 cm beyond the wall over about 2 s, and hold
-    x0, y0 = page.evaluate("window.teledelay.toScreen([0, 0])")
-    x1, y1 = page.evaluate("window.teledelay.toScreen([0.17, 0])")
-    page.mouse.move(x0, y0)
-    page.mouse.down()
-    for i in range(1, 61):
-        page.mouse.move(x0 + (x1 - x0) * i / 60, y0 + (y1 - y0) * i / 60)
-        time.sleep(2.0 / 60)
-    page.mouse.up()
-    assert _state(page)["xh"] == pytest.approx(0.17, abs=2e-3)
-    # settled (8.6 s in the simulation of the paper's step): a second of the stream
-    _wait_time(page, 16.0)
-    seen = []
-    until = time.monotonic() + 1.0
-    while time.monotonic() < until:
-        seen.append(_state(page))
-        time.sleep(0.05)
-    for s in seen:
+    pressed = _drag(page, "top", [0, 0], [0.17, 0], steps=60, seconds=2.0)
+    assert pressed["xh"] == pytest.approx(0.17, abs=2e-3)
+    # settled: in `run` of the same press as a step at t = 0, f_m is 1.4 % from f_e
+    # 16 s after it and 0.5 % 20 s after it (the adaptive estimate converging); a
+    # second of the stream 20 s after the drag
+    for s in _stream_from(page, pressed["t"] + 20.0):
         assert abs(s["xs"] - WALL) < 5e-3, s["xs"]
         assert s["fex"] > 0.05 and abs(s["fmx"] - s["fex"]) <= 0.05 * s["fex"], (s["fmx"],
                                                                                  s["fex"])
@@ -231,3 +275,65 @@ def test_a_drag_to_the_wall_presses_the_slave_on_it_and_the_session_replays(cons
     assert rms_xs < 1e-3 and rms_fe < 0.05, (rms_xs, rms_fe)
     loop = json.loads((folder / "loop.json").read_text())
     assert loop["vs_simulation"]["rms_xs"] == pytest.approx(rms_xs, abs=1e-12)
+
+
+TABLE = -0.1  # m: panda-table's plane, z = -wall_x along the normal -z
+
+
+def test_in_space_both_views_drag_the_hand_and_the_slave_holds_on_the_table(console, tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "teledelay.cli", "console", "panda-table",
+                             "--port", "0", "--out", str(tmp_path / "sessions"),
+                             "--duration", "60"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    page = None
+    try:
+        first = proc.stdout.readline().strip()
+        assert first.startswith("console: http://127.0.0.1:"), first + proc.stderr.read()
+        page = console["browser"].new_page(viewport={"width": 1180, "height": 1100})
+        page.goto(first.split(" ", 1)[1])
+        page.wait_for_function("window.teledelay && window.teledelay.connected",
+                               timeout=30000)
+        _start(page)
+        assert page.evaluate("!document.getElementById('side').hidden")  # top and side
+        s = _state(page)
+        assert len(s["arm_master"][0]) == 3 and "zh" in s
+        # the keys: the arrows in the side view's plane (x, z), PageUp along y
+        page.focus("#view")
+        page.keyboard.press("PageUp")
+        page.wait_for_function("window.teledelay.state.yh > 0.0019", timeout=10000)
+        page.keyboard.press("PageDown")
+        page.wait_for_function("window.teledelay.state.yh < 1e-9", timeout=10000)
+        # zoom both views in about the start pose (the wheel over the side view)
+        box = page.locator("#side").bounding_box()
+        page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+        far = page.evaluate("window.teledelay.toScreen([0.05, 0, 0], 'side')")[0]
+        near = page.evaluate("window.teledelay.toScreen([0, 0, 0], 'side')")[0]
+        page.mouse.wheel(0, -2000)
+        page.wait_for_timeout(200)
+        zoomed = (page.evaluate("window.teledelay.toScreen([0.05, 0, 0], 'side')")[0]
+                  - page.evaluate("window.teledelay.toScreen([0, 0, 0], 'side')")[0])
+        assert zoomed > 5 * (far - near) > 0, (zoomed, far - near)
+
+        # the top view moves x and y, never z
+        s = _drag(page, "top", [0, 0, 0], [0.01, 0.01, 0])
+        assert s["xh"] == pytest.approx(0.01, abs=1e-3)
+        assert s["yh"] == pytest.approx(0.01, abs=1e-3) and s["zh"] == 0.0
+        s = _drag(page, "top", [0.01, 0.01, 0], [0, 0, 0])
+        assert abs(s["xh"]) < 1e-3 and abs(s["yh"]) < 1e-3 and s["zh"] == 0.0
+        y_kept = s["yh"]
+        # the side view moves x and z, never y: down to 2 cm below the table, and hold
+        s = _drag(page, "side", [0, 0, 0], [0, 0, TABLE - 0.02], seconds=2.0)
+        assert s["zh"] == pytest.approx(TABLE - 0.02, abs=1e-3) and s["yh"] == y_kept
+        # in `run` of the same press as a step at t = 0, f_m is within 2 % of f_e 12 s
+        # after it, the adaptive estimate converged: 16 s after the drag here
+        for s in _stream_from(page, s["t"] + 16.0):
+            # pressed on the table (0.1 N of the hand's spring over 30 N/m: 3 mm into it)
+            assert abs(s["zs"] - TABLE) < 5e-3, s["zs"]
+            assert s["fez"] < -0.05 and abs(s["fmz"] - s["fez"]) <= 0.05 * abs(s["fez"]), (
+                s["fmz"], s["fez"])
+        _stop(page)
+    finally:
+        if page is not None:
+            page.close()
+        proc.terminate()
+        proc.wait(timeout=60)

@@ -12,10 +12,11 @@
   const STICK_SPEED = 0.1;       // m/s at full deflection of a gamepad stick
   const FORCE_SCALE = 0.25;      // m of arrow per N
   const RUMBLE_FULL = 2.0;       // N of |f_m| for a full rumble
+  const ZOOM_RANGE = [0.5, 16];  // the wheel's zoom, about the start pose
 
   const api = {
     state: null, connected: false, error: null,
-    toScreen: null, start: null, stop: null, set: null,
+    toScreen: null, start: null, stop: null, reset: null, set: null,
   };
   window.teledelay = api;
 
@@ -31,6 +32,7 @@
   let lastRumble = 0;
   let dirty = true;                // something new to draw
   let lastCharts = 0;              // when the strip charts were last drawn (ms)
+  let zoom = 1;                    // the views' zoom (the wheel), 1: the whole arm
   const CHART_PERIOD = 100;        // ms: the strip charts at 10 Hz, the view at each sample
 
   // ------------------------------------------------------------------ the socket
@@ -157,21 +159,23 @@
   api.set = (key, value) => request({ op: "set", key, value });
   api.start = () => request({ op: "start" });
   api.stop = () => request({ op: "stop" });
+  api.reset = () => request({ op: "reset" });
   $("start").onclick = () => api.start();
   $("stop").onclick = () => api.stop();
-  $("reset").onclick = () => request({ op: "reset" });
+  $("reset").onclick = () => api.reset();
 
   // ------------------------------------------------------------------ geometry
 
   // Each canvas shows two task axes at one scale, centred on the arms' base and the
   // start pose. Positions are displacements from the start pose, as in the trace.
+  // Zoomed in, the centre moves from half-way to the base to the start pose itself.
   function frame(canvas, axes) {
     const s = api.state;
     const reach = hello ? hello.reach : 0.4;
     let base = [0, 0, 0];
     if (s && s.arm_master) base = s.arm_master[0];
-    const cx = (base[axes[0]] + 0) / 2, cy = (base[axes[1]] + 0) / 2;
-    const span = Math.max(reach * 0.62, 0.1);  // half the width shown, m
+    const cx = base[axes[0]] / (2 * zoom), cy = base[axes[1]] / (2 * zoom);
+    const span = Math.max(reach * 0.62, 0.1) / zoom;  // half the width shown, m
     const scale = Math.min(canvas.width, canvas.height) / (2 * span);
     return {
       axes,
@@ -182,18 +186,32 @@
     };
   }
 
-  function dragAxes() {
-    if (!hello || hello.l === 2) return [0, 1];
-    return hello.wall && hello.wall.axis === 2 ? [0, 2] : [0, 1];
+  // The task axes a view shows (and a drag in it moves): the top view x and y, the
+  // side view x and z.
+  function axesOf(canvas) {
+    return canvas === side ? [0, 2] : [0, 1];
   }
 
+  // The view the keys and the left stick move in: in space, the one that shows the
+  // wall's normal (the side view for a table); the remaining axis is on PageUp and
+  // PageDown and on the right stick.
   function dragCanvas() {
-    return hello && hello.l === 3 && dragAxes()[1] === 2 ? side : view;
+    return hello && hello.l === 3 && hello.wall && hello.wall.axis === 2 ? side : view;
   }
 
-  api.toScreen = (p) => {
-    const canvas = dragCanvas();
-    const f = frame(canvas, dragAxes());
+  function dragAxes() {
+    return axesOf(dragCanvas());
+  }
+
+  function otherAxis() {
+    if (!hello || hello.l === 2) return null;
+    const [a, b] = dragAxes();
+    return [0, 1, 2].find((i) => i !== a && i !== b);
+  }
+
+  api.toScreen = (p, which) => {
+    const canvas = which === "top" ? view : which === "side" ? side : dragCanvas();
+    const f = frame(canvas, axesOf(canvas));
     const [x, y] = f.px(p);
     const r = canvas.getBoundingClientRect();
     return [r.left + x * r.width / canvas.width, r.top + y * r.height / canvas.height];
@@ -209,7 +227,7 @@
   function pointerTo(ev) {
     const canvas = ev.currentTarget;
     const r = canvas.getBoundingClientRect();
-    const f = frame(canvas, dragAxes());
+    const f = frame(canvas, axesOf(canvas));
     const [u, v] = f.world((ev.clientX - r.left) * canvas.width / r.width,
                            (ev.clientY - r.top) * canvas.height / r.height);
     const [a, b] = f.axes;
@@ -220,7 +238,7 @@
 
   for (const canvas of [view, side]) {
     canvas.addEventListener("pointerdown", (ev) => {
-      if (canvas !== dragCanvas()) return;
+      if (canvas.hidden) return;
       dragging = true;
       canvas.setPointerCapture(ev.pointerId);
       canvas.focus();
@@ -229,13 +247,20 @@
     canvas.addEventListener("pointermove", (ev) => { if (dragging) pointerTo(ev); });
     canvas.addEventListener("pointerup", () => { dragging = false; });
     canvas.addEventListener("pointercancel", () => { dragging = false; });
+    canvas.addEventListener("wheel", (ev) => {
+      ev.preventDefault();
+      zoom = Math.min(ZOOM_RANGE[1], Math.max(ZOOM_RANGE[0], zoom * Math.exp(-ev.deltaY * 0.001)));
+      dirty = true;
+    }, { passive: false });
   }
 
   document.addEventListener("keydown", (ev) => {
     if (!hand || ev.target instanceof HTMLInputElement || ev.target instanceof HTMLSelectElement)
       return;
     const [a, b] = dragAxes();
+    const c = otherAxis();
     const moves = { ArrowRight: [a, 1], ArrowLeft: [a, -1], ArrowUp: [b, 1], ArrowDown: [b, -1] };
+    if (c !== null) Object.assign(moves, { PageUp: [c, 1], PageDown: [c, -1] });
     const m = moves[ev.key];
     if (!m) return;
     ev.preventDefault();
@@ -252,9 +277,12 @@
       const [a, b] = dragAxes();
       const dead = (v) => (Math.abs(v) < 0.1 ? 0 : v);
       const ux = dead(pad.axes[0] || 0), uy = dead(pad.axes[1] || 0);
-      if (ux || uy) {
+      const c = otherAxis();
+      const uz = c === null ? 0 : dead(pad.axes[3] || 0);  // the right stick, up and down
+      if (ux || uy || uz) {
         hand[a] += ux * STICK_SPEED * dt;
         hand[b] -= uy * STICK_SPEED * dt;
+        if (uz) hand[c] -= uz * STICK_SPEED * dt;
         sendHand();
       }
       // a crude force cue: the rumble follows |f_m| (no direction, no fidelity)
