@@ -4,6 +4,8 @@
                                              # default scheduling and --realtime (SCHED_FIFO)
     python benchmarks/live.py --transport    # only the loopback UDP / ZeroMQ figures
     python benchmarks/live.py --duration 5   # a shorter live run
+    python benchmarks/live.py --security     # the authentication's cost per packet, and a
+                                             # live pair under a flood from a third process
 
 Transport: one-way latency (half the round trip) of a 60-byte packet (the header and
 four float64, the adaptive master's packet) between two processes on loopback, one
@@ -12,6 +14,13 @@ Jitter is the spread of the one-way figure (p99 - p50, and the standard deviatio
 ZeroMQ is skipped without pyzmq. The live run is framed by two runs of a trivial pair of
 1 kHz UDP loops (the stations' pacing with nothing in it): their deadline misses say
 what the machine's load costs any such loop at that time.
+
+Security: the cost of signing and checking one packet (keyed BLAKE2b, a tag of 16
+bytes) and of a whole encode and decode; then a station pair (paper-fig3, loopback,
+with a key) run clean, under a flood of junk from a third process's own socket, and
+(as root) under a flood that forges the master's address, one after the other: each
+run's deadline misses, period p99, the slave's trace against the simulation, and the
+datagrams the slave dropped by cause.
 """
 
 import argparse
@@ -222,13 +231,119 @@ def live(duration, realtime=False):
     print(f"  vs simulation: rms_xs {vs['rms_xs']:.3g} m, rms_fex {vs['rms_fex']:.3g} N")
 
 
+def auth_cost(n=20000):
+    import timeit
+
+    from teledelay.live.auth import check, new_key, sign
+    from teledelay.live.wire import DATA, decode, encode
+
+    key = new_key()
+    payload = np.array([0.1, 0.2, 0.3, 0.4])
+    packet = encode(DATA, 1234, 1.5, payload, key=key)
+    body = packet[:-16]
+
+    def us(f):
+        return min(timeit.repeat(f, number=n, repeat=5)) / n * 1e6
+
+    print(f"authentication, per packet of {len(packet)} bytes (best of 5 x {n}): sign "
+          f"{us(lambda: sign(key, body)):.2f} us, check {us(lambda: check(key, packet)):.2f} us; "
+          f"encode {us(lambda: encode(DATA, 1234, 1.5, payload, key=key)):.2f} us, decode "
+          f"{us(lambda: decode(packet, key)):.2f} us", flush=True)
+
+
+def _flooder(target, seconds, spoof_from, stop):
+    junk = os.urandom(64)
+    if spoof_from is None:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        send = lambda: sock.sendto(junk, target)  # noqa: E731
+    else:
+        import struct
+
+        sock = socket.socket(socket.AF_INET, socket.SOCK_RAW, socket.IPPROTO_RAW)
+        udp = struct.pack("!HHHH", spoof_from[1], target[1], 8 + len(junk), 0) + junk
+        ip = struct.pack("!BBHHHBBH4s4s", 0x45, 0, 20 + len(udp), 0, 0, 64, 17, 0,
+                         socket.inet_aton(spoof_from[0]), socket.inet_aton(target[0]))
+        datagram = ip + udp  # the kernel fills the IP checksum in
+        send = lambda: sock.sendto(datagram, target)  # noqa: E731
+    sent = 0
+    until = time.monotonic() + seconds
+    while time.monotonic() < until and not stop.is_set():
+        try:
+            send()
+            sent += 1
+        except OSError:
+            pass
+    sock.close()
+    return sent
+
+
+def flooded(duration, flood):
+    """A station pair; ``flood``: None, "socket" or "forged" (root) at the slave."""
+    import threading
+
+    from teledelay.live.loopback import RunKey, free_ports
+
+    duration = 5.0 if duration is None else duration
+    ports = free_ports(2)
+    key = RunKey()
+    out = pathlib.Path(tempfile.mkdtemp(prefix="teledelay-flood-bench-"))
+    procs = {}
+    for side, me, peer in (("master", ports[0], ports[1]), ("slave", ports[1], ports[0])):
+        procs[side] = subprocess.Popen(
+            [sys.executable, "-m", "teledelay.cli", "station", side, "paper-fig3",
+             "--listen", f"127.0.0.1:{me}", "--peer", f"127.0.0.1:{peer}", "--key",
+             str(key.path), "--set", f"simulation.duration={duration}", "--out",
+             str(out / side)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    stop = threading.Event()
+    sent = [0]
+    if flood is not None:
+        spoof = ("127.0.0.1", ports[0]) if flood == "forged" else None
+        thread = threading.Thread(target=lambda: sent.__setitem__(0, _flooder(
+            ("127.0.0.1", ports[1]), duration + 5.0, spoof, stop)), daemon=True)
+        thread.start()
+    for p in procs.values():
+        p.communicate()
+    stop.set()
+    key.remove()
+    import teledelay
+
+    sim = teledelay.simulate("paper-fig3", overrides={"simulation.duration": duration}).trace
+    from teledelay.live.loopback import read_station_csv
+
+    trace = read_station_csv(out / "slave" / "trace.csv")
+    rms = float(np.sqrt(np.mean((trace["xs"] - sim["xs"][:trace["xs"].size]) ** 2)))
+    loops = {side: json.loads((out / side / "loop.json").read_text()) for side in procs}
+    name = {None: "clean", "socket": "flood from a socket", "forged": "flood, forged source"}
+    print(f"  {name[flood]:<22} junk sent {sent[0]}; " + "; ".join(
+        f"{side} misses {loops[side][side]['deadline_misses']} of "
+        f"{loops[side][side]['samples']}, p99 {loops[side][side]['period_p99'] * 1e3:.3f} ms"
+        for side in procs) + f"; slave rms_xs {rms:.2g} m; slave dropped "
+        + ", ".join(f"{c} {v}" for c, v in loops["slave"]["dropped"].items() if v), flush=True)
+
+
+def security(duration):
+    auth_cost()
+    print(f"a station pair under a flood at the slave, {5.0 if duration is None else duration}"
+          " s each (paper-fig3):", flush=True)
+    flooded(duration, None)
+    flooded(duration, "socket")
+    if hasattr(os, "geteuid") and os.geteuid() == 0:
+        flooded(duration, "forged")
+    flooded(duration, None)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--transport", action="store_true", help="only the transport figures")
     parser.add_argument("--duration", type=float, help="live run duration, s (default: 20)")
     parser.add_argument("--no-realtime", action="store_true",
                         help="only the run with the default scheduling")
+    parser.add_argument("--security", action="store_true",
+                        help="only the authentication's cost and the flood runs")
     args = parser.parse_args()
+    if args.security:
+        security(args.duration)
+        return
     transport()
     if not args.transport:
         trivial_pair(args.duration)

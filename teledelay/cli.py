@@ -320,6 +320,21 @@ def _cmd_station(args):
         except OSError as exc:
             raise ScenarioError(f"{what}: cannot resolve {host!r} "
                                 f"({exc.strerror or exc})") from None
+    if str(args.listen) == str(args.peer) or listen == peer:
+        raise ScenarioError(f"--peer: {args.peer} is this station's own --listen address")
+    from .live.auth import NO_KEY, read_key_file
+
+    if args.key is not None:
+        try:
+            key = read_key_file(args.key)
+        except ValueError as exc:
+            raise ScenarioError(f"--key: {exc}") from None
+    elif not _is_loopback(listen[0]):
+        raise ScenarioError(f"--key: needed to listen on {args.listen}, which is not a "
+                            "loopback address: anyone who reaches the port could steer the "
+                            "arm (teledelay keygen PATH makes a key for the pair)")
+    else:
+        key = NO_KEY
     if args.fault_at is not None and args.fault_at < 0:
         raise ScenarioError("--fault-at: must be a sample index, at least 0")
     for flag, fd, mode in (("--hand-fd", args.hand_fd, os.O_RDONLY),
@@ -355,18 +370,26 @@ def _cmd_station(args):
                           sync_timeout=sync_timeout, spin=spin, fault_at=args.fault_at,
                           stop=stop, announce=lambda line: print(line, flush=True),
                           realtime=args.realtime, device=device, hand_fd=args.hand_fd,
-                          monitor_fd=args.monitor_fd)
+                          monitor_fd=args.monitor_fd, key=key)
     except OSError as exc:
-        raise ScenarioError(f"--listen: cannot use {args.listen} "
+        raise ScenarioError(f"--listen: cannot use {args.listen} with --peer {args.peer} "
                             f"({exc.strerror or exc})") from None
     except ValueError as exc:  # the device the factory made does not fit the scenario
         if device is None:
             raise
         raise ScenarioError(f"--device: {exc}") from None
+    from .live.pairing import PairingError
+
     try:
         code = station.run()
-    finally:  # whatever happens, what was recorded is kept
+    except PairingError as exc:  # nothing ran: nothing is written
+        station.close()
+        raise ScenarioError(f"station {args.side}: {exc}") from None
+    except BaseException:
         station.write(out)
+        raise
+    # whatever the ending, what was recorded is kept
+    station.write(out)
     loop = station.loop_figures()
     timing = loop[args.side]
     rx = loop["receive"]
@@ -379,6 +402,41 @@ def _cmd_station(args):
         print(f"teledelay station {args.side}: {station.message}", file=sys.stderr)
     print(f"wrote {out}/ ({', '.join(STATION_FILES)})")
     return code
+
+
+def _is_loopback(host):
+    """Whether every address ``host`` names is a loopback one."""
+    import ipaddress
+    import socket
+
+    try:
+        found = {info[4][0] for info in socket.getaddrinfo(host, None, type=socket.SOCK_DGRAM)}
+    except OSError:
+        return False
+    try:
+        return bool(found) and all(ipaddress.ip_address(a.split("%")[0]).is_loopback
+                                   for a in found)
+    except ValueError:
+        return False
+
+
+def _cmd_keygen(args):
+    from .keys import ScenarioError
+    from .live.auth import write_key_file
+
+    path = pathlib.Path(args.path)
+    if not path.parent.is_dir():
+        raise ScenarioError(f"keygen: no folder {str(path.parent)!r} to write the key in")
+    try:
+        write_key_file(path)
+    except FileExistsError:
+        raise ScenarioError(f"keygen: {path} exists; a key is replaced by removing the old "
+                            "one first") from None
+    except OSError as exc:
+        raise ScenarioError(f"keygen: cannot write {path} ({exc.strerror or exc})") from None
+    print(f"wrote {path} (a 32-byte key, readable by its owner only): give both stations "
+          "of the pair the same file with --key")
+    return 0
 
 
 def _cmd_live(args):
@@ -673,8 +731,14 @@ def build_parser():
     p.add_argument("--monitor-fd", type=int, metavar="FD",
                    help="stream the station's samples as JSON lines to this open file "
                         "descriptor as it runs, 50 a second")
+    p.add_argument("--key", metavar="PATH",
+                   help="the pair's pre-shared key (teledelay keygen); needed unless "
+                        "listening on a loopback address")
     p.add_argument("--fault-at", type=int, help=argparse.SUPPRESS)  # test hook: NaN force
     p.set_defaults(func=_cmd_station)
+    p = sub.add_parser("keygen", help="write a fresh pre-shared key for a station pair")
+    p.add_argument("path", help="the key file to create (mode 0600; never overwritten)")
+    p.set_defaults(func=_cmd_keygen)
     p = sub.add_parser("console", help="a person in the loop: the browser operator station "
                                        "over the live loop (needs the console extra)")
     p.add_argument("scenario", nargs="?", default="paper-fig3",

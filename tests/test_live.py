@@ -23,7 +23,8 @@ from teledelay.channel.models import make_schedules
 from teledelay.live.channel import EmulatedChannel
 from teledelay.live.loopback import read_station_csv, free_ports
 from teledelay.live.station import PHASES
-from teledelay.live.wire import DATA, HEADER, decode, encode, parse_address
+from teledelay.live.auth import TAG_SIZE, sign
+from teledelay.live.wire import DATA, HEADER, SLAVE, Dropped, decode, encode, parse_address
 from teledelay.metrics import METRIC_NAMES
 from teledelay.scenario import load_scenario
 
@@ -44,15 +45,29 @@ def _run_columns(scenario):
 # --------------------------------------------------------------------------- pieces
 
 def test_packets_round_trip_and_foreign_datagrams_are_dropped():
+    key = bytes(range(32))
     payload = np.array([0.1, -2.0, 3.5, 1e-300])
-    data = encode(DATA, 1234, 5.25, payload)
-    assert len(data) == HEADER.size + 8 * payload.size
-    kind, index, sent, got = decode(data)
-    assert (kind, index, sent) == (DATA, 1234, 5.25)
-    np.testing.assert_array_equal(got, payload)
-    assert decode(b"XXXX" + data[4:]) is None          # foreign magic
-    assert decode(data[:-8]) is None                   # width does not match the header
-    assert decode(data[:10]) is None                   # shorter than a header
+    data = encode(DATA, 1234, 5.25, payload, key=key, role=SLAVE, session=77)
+    assert len(data) == HEADER.size + 8 * payload.size + TAG_SIZE
+    p = decode(data, key)
+    assert (p.kind, p.role, p.session, p.index, p.sent) == (DATA, SLAVE, 77, 1234, 5.25)
+    np.testing.assert_array_equal(p.payload, payload)
+
+    def cause(datagram, k=key):
+        with pytest.raises(Dropped) as err:
+            decode(datagram, k)
+        return err.value.cause
+
+    assert cause(data, bytes(32)) == "auth"                         # another key
+    flipped = bytearray(data)
+    flipped[HEADER.size] ^= 1                                       # one bit of the payload
+    assert cause(bytes(flipped)) == "auth"
+    assert cause(data[:10]) == "malformed"                          # shorter than a packet
+    # a well-signed datagram that is not a packet of this version
+    body = b"XXXX" + data[4:-TAG_SIZE]
+    assert cause(body + sign(key, body)) == "malformed"
+    body = data[:-TAG_SIZE - 8]                                     # width does not match
+    assert cause(body + sign(key, body)) == "malformed"
     assert parse_address("127.0.0.1:5000", "--listen") == ("127.0.0.1", 5000)
     for bad in ("127.0.0.1", ":5000", "host:port", "h:70000"):
         with pytest.raises(ValueError, match="--listen"):

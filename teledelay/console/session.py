@@ -56,7 +56,7 @@ class Session:
 
     def __init__(self, scenario, source, controller, overrides, folder, watchdog=None,
                  sync_timeout=60.0, realtime=False):
-        from ..live.loopback import free_ports, station_command, station_env
+        from ..live.loopback import RunKey, free_ports, station_command, station_env
 
         self.scenario = scenario
         self.folder = pathlib.Path(folder)
@@ -77,6 +77,7 @@ class Session:
         env = station_env()
         hand_r, hand_w = os.pipe()
         self.procs, self.logs, readers = {}, {}, {}
+        self.key = RunKey()  # a fresh key for this session's pair, gone when it stops
         try:
             for side in ("master", "slave"):
                 mon_r, mon_w = os.pipe()
@@ -88,7 +89,7 @@ class Session:
                 self.logs[side] = open(stations / f"{side}.log", "w")
                 self.procs[side] = subprocess.Popen(
                     station_command(side, args, ports, stations / side, watchdog,
-                                    sync_timeout, extra),
+                                    sync_timeout, extra, key=self.key.path),
                     stdout=self.logs[side], stderr=subprocess.STDOUT, env=env,
                     pass_fds=fds, start_new_session=True)
                 os.close(mon_w)
@@ -206,6 +207,7 @@ class Session:
             t.join(timeout=5.0)
         for log in self.logs.values():
             log.close()
+        self.key.remove()
 
     def finish(self, stream):
         """Write the session's run folder (the module's docstring); returns the folder,

@@ -16,6 +16,7 @@ on its own clock.
 """
 
 import ctypes
+import math
 import os
 import platform
 import struct
@@ -24,7 +25,9 @@ import time
 
 import numpy as np
 
-from .wire import SYNC_REPLY, SYNC_REQUEST, decode, encode
+from .pairing import (PairingError, decode_announcement, differences, encode_announcement,
+                      new_nonce, session_id)
+from .wire import HELLO, SYNC_REPLY, SYNC_REQUEST
 
 __all__ = ["now", "wait_until", "request_slice", "slice_now", "SLICE", "ClockSync", "master_sync",
            "slave_sync"]
@@ -115,14 +118,25 @@ class ClockSync:
                 "exchanges": self.exchanges, "synced": self.synced}
 
 
-def master_sync(endpoint, timeout, lead=0.3, on_data=None, stop=None):
-    """The master's side: answer the slave's requests; the start instant is ``lead`` s
-    after the first request (or, without a request within ``timeout`` s, now)."""
+def master_sync(link, announcement, timeout, lead=0.3, on_data=None, stop=None):
+    """The master's side: pair with the slave (:mod:`.pairing`), then answer its clock
+    requests; the start instant is ``lead`` s after the first request of the session
+    (or, without one within ``timeout`` s, now: the master runs on its own clock).
+
+    ``PairingError`` when the slave's announcement differs from ``announcement``.
+    """
     give_up = now() + timeout
+    nonce = new_nonce()
+    offered = {}  # session -> the slave's nonce, for each HELLO answered
     start = None
     answered = 0
+    announced = 0.0  # when this master last announced itself unasked
     while True:
         t = now()
+        if link.session is None and t - announced >= 0.05:
+            # announced unasked too, so that a peer that is not a slave learns it
+            link.send(HELLO, 0, t, encode_announcement(announcement, nonce), session=nonce)
+            announced = t
         if start is None and t >= give_up:
             return ClockSync(0.0, None, now() + 0.01, 0, False)
         if start is not None and t >= start - 0.01:
@@ -130,30 +144,62 @@ def master_sync(endpoint, timeout, lead=0.3, on_data=None, stop=None):
         if stop is not None and stop:
             return ClockSync(0.0, None, now(), answered, answered > 0)
         limit = (give_up if start is None else start - 0.01) - t
-        got = endpoint.receive_stamped() if endpoint.wait_readable(min(limit, 0.05)) else None
-        if got is None:
+        got = link.receive() if link.wait(min(limit, 0.05)) else None
+        if not got:  # nothing, or refused
             continue
-        data, t1 = got
-        msg = decode(data)
-        if msg is None:
-            continue
-        kind, index, sent, payload = msg
-        if kind == SYNC_REQUEST and payload.size == 1:
+        packet, t1 = got
+        if packet.kind == HELLO:
+            theirs = decode_announcement(packet)
+            if theirs is None:
+                link.drop("malformed")
+                continue
+            if "echo" not in theirs:  # answered whatever it says, so that the peer can
+                link.send(HELLO, packet.index, now(),   # name what differs too
+                          encode_announcement(announcement, nonce, echo=packet.session),
+                          session=nonce)
+            wrong = differences(announcement, theirs)
+            if wrong:
+                raise PairingError(f"the {theirs['role']} station does not make one loop "
+                                   "with this master: " + "; ".join(wrong))
+            if len(offered) < 64 and "echo" not in theirs:
+                offered[session_id(nonce, packet.session)] = packet.session
+        elif packet.kind == SYNC_REQUEST:
+            if link.session is None and packet.session in offered:
+                link.session = packet.session  # the slave has seen this master's nonce
+            if packet.session != link.session or link.session is None:
+                link.drop("session")
+                continue
+            if packet.payload.size != 1 or not math.isfinite(packet.payload[0]):
+                link.drop("malformed")
+                continue
             if start is None:
                 start = t1 + lead
             t2 = now()
-            endpoint.send(encode(SYNC_REPLY, index, t2,
-                                 np.array([payload[0], t1, t2, start])))
+            link.send(SYNC_REPLY, packet.index, t2,
+                      np.array([packet.payload[0], t1, t2, start]))
             answered += 1
-        elif on_data is not None:
-            on_data(msg, t1)
+        elif on_data is not None and link.session is not None:
+            on_data(packet, t1)
+        else:
+            link.drop("session")
 
 
-def slave_sync(endpoint, timeout, exchanges=24, interval=0.005, on_data=None,
+def slave_sync(link, announcement, timeout, exchanges=24, interval=0.005, on_data=None,
                stop=None):
-    """The slave's side: up to ``exchanges`` requests, every ``interval`` s once answered
-    (every ``interval`` s, until ``timeout`` s, while not)."""
+    """The slave's side: pair with the master (:mod:`.pairing`), then up to ``exchanges``
+    clock requests, every ``interval`` s once answered (every ``interval`` s, until
+    ``timeout`` s, while not).
+
+    A reply is used only if it answers a request of this exchange (its sequence number
+    and send time echoed), its values are finite, its round trip lies in
+    ``[0, timeout]`` and its start instant, on this station's clock, in
+    ``[now, now + timeout]``; any other is dropped as ``stale``, never obeyed.
+    ``PairingError`` when the master's announcement differs from ``announcement``.
+    """
     give_up = now() + timeout
+    nonce = new_nonce()
+    hello = encode_announcement(announcement, nonce)
+    asked = {}  # sequence number -> send time of each request
     best = None  # (round trip, offset)
     start_master = None
     sent = 0
@@ -169,26 +215,63 @@ def slave_sync(endpoint, timeout, exchanges=24, interval=0.005, on_data=None,
         if stop is not None and stop:
             return ClockSync(0.0, None, now(), replies, False)
         t0 = now()
-        endpoint.send(encode(SYNC_REQUEST, sent, t0, np.array([t0])))
+        if link.session is None:
+            link.send(HELLO, sent, t0, hello, session=nonce)
+        else:
+            link.send(SYNC_REQUEST, sent, t0, np.array([t0]))
+            asked[sent] = t0
         sent += 1
         until = t0 + interval
         while now() < until:
-            got = (endpoint.receive_stamped() if endpoint.wait_readable(until - now())
-                   else None)
-            if got is None:
+            got = link.receive() if link.wait(until - now()) else None
+            if not got:  # nothing, or refused
                 continue
-            data, t3 = got
-            msg = decode(data)
-            if msg is None:
-                continue
-            kind, index, _, payload = msg
-            if kind == SYNC_REPLY and payload.size == 4:
-                r0, t1, t2, start = (float(v) for v in payload)
-                delta = (t3 - r0) - (t2 - t1)
-                theta = ((t1 - r0) + (t2 - t3)) / 2.0
+            packet, t3 = got
+            if packet.kind == HELLO:
+                theirs = decode_announcement(packet)
+                if theirs is None:
+                    link.drop("malformed")
+                    continue
+                if "echo" in theirs and theirs["echo"] != nonce:
+                    link.drop("stale")  # an answer to another exchange's HELLO
+                    continue
+                wrong = differences(announcement, theirs)
+                if wrong:
+                    for _ in range(3):  # so that the peer can name what differs too
+                        link.send(HELLO, sent, now(), hello, session=nonce)
+                    raise PairingError(f"the {theirs['role']} station does not make one "
+                                       "loop with this slave: " + "; ".join(wrong))
+                if link.session is None and "echo" in theirs:
+                    link.session = session_id(packet.session, nonce)
+            elif packet.kind == SYNC_REPLY and link.session is not None:
+                reply = _clock_reply(packet, asked, t3, timeout)
+                if reply is None:
+                    link.drop("stale")
+                    continue
+                delta, theta, start = reply
                 if best is None or delta < best[0]:
                     best = (delta, theta)
                 start_master = start
                 replies += 1
-            elif on_data is not None:
-                on_data(msg, t3)
+            elif on_data is not None and link.session is not None:
+                on_data(packet, t3)
+            else:
+                link.drop("session")
+
+
+def _clock_reply(packet, asked, t3, timeout):
+    """``(round trip, offset, start)`` of a clock reply that answers one of ``asked``
+    with plausible values, else None."""
+    p = packet.payload
+    if p.size != 4 or not all(math.isfinite(v) for v in p):
+        return None
+    r0, t1, t2, start = (float(v) for v in p)
+    if asked.get(packet.index) != r0:
+        return None  # not an answer to a request of this exchange
+    delta = (t3 - r0) - (t2 - t1)
+    theta = ((t1 - r0) + (t2 - t3)) / 2.0
+    if not (-1e-3 <= delta <= timeout and t2 >= t1):
+        return None
+    if not (t3 <= start - theta <= t3 + timeout):
+        return None
+    return delta, theta, start

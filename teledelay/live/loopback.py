@@ -32,7 +32,7 @@ import numpy as np
 from .station import EXIT_INTERRUPTED, STATION_FILES
 
 __all__ = ["LIVE_FILES", "run_live", "free_ports", "merge_traces", "station_command",
-           "station_env", "finish_live", "read_station_csv", "STOP_WITH_PARENT"]
+           "station_env", "finish_live", "read_station_csv", "RunKey", "STOP_WITH_PARENT"]
 
 LIVE_FILES = ("trace.csv", "metrics.json", "scenario.toml", "plot.png", "loop.json")
 STOP_GRACE = 10.0  # s a station gets to stop after SIGINT before it is killed
@@ -94,8 +94,9 @@ def merge_traces(columns, master, slave):
     return out
 
 
-def station_command(side, args, ports, folder, watchdog, sync_timeout, extra=()):
-    """The command line of one station of a loopback pair (``extra``: more options)."""
+def station_command(side, args, ports, folder, watchdog, sync_timeout, extra=(), key=None):
+    """The command line of one station of a loopback pair (``extra``: more options;
+    ``key``: the pair's key file)."""
     listen, peer = (ports[0], ports[1]) if side == "master" else (ports[1], ports[0])
     cmd = [sys.executable, "-m", "teledelay.cli", "station", side, args.scenario,
            "--listen", f"127.0.0.1:{listen}", "--peer", f"127.0.0.1:{peer}",
@@ -110,7 +111,28 @@ def station_command(side, args, ports, folder, watchdog, sync_timeout, extra=())
         cmd += ["--realtime"]
     if getattr(args, "fault_at", None) is not None:
         cmd += ["--fault-at", str(args.fault_at)]
+    if key is not None:
+        cmd += ["--key", str(key)]
     return cmd + list(extra)
+
+
+class RunKey:
+    """A fresh key for one run's station pair (:attr:`path`), in a folder of its own
+    readable by its owner only; :meth:`remove` when the run ends."""
+
+    def __init__(self):
+        import tempfile
+
+        from .auth import write_key_file
+
+        self.folder = pathlib.Path(tempfile.mkdtemp(prefix="teledelay-key-"))
+        self.path = self.folder / "pair.key"
+        write_key_file(self.path)
+
+    def remove(self):
+        import shutil
+
+        shutil.rmtree(self.folder, ignore_errors=True)
 
 
 def run_live(args, scenario, out, watchdog=None, sync_timeout=60.0, stream=None):
@@ -138,6 +160,7 @@ def _run_live(args, scenario, out, watchdog, sync_timeout, stream, stop):
     stations = out / "stations"
     ports = free_ports(2)
     procs = {}
+    run_key = RunKey()  # a fresh key for this pair, gone when the run ends
     try:
         stations.mkdir(parents=True, exist_ok=True)
         env = station_env()
@@ -145,7 +168,8 @@ def _run_live(args, scenario, out, watchdog, sync_timeout, stream, stop):
             folder = stations / side
             log = open(stations / f"{side}.log", "w")
             procs[side] = (subprocess.Popen(
-                station_command(side, args, ports, folder, watchdog, sync_timeout),
+                station_command(side, args, ports, folder, watchdog, sync_timeout,
+                                key=run_key.path),
                 stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True), log)
         duration = scenario["simulation"]["duration"]
         deadline = time.monotonic() + 2 * sync_timeout + 2.0 * duration + 60.0
@@ -172,6 +196,7 @@ def _run_live(args, scenario, out, watchdog, sync_timeout, stream, stop):
                 p.kill()
                 p.wait()
             log.close()
+        run_key.remove()
     codes = {side: p.returncode for side, (p, _) in procs.items()}
     code = finish_live(scenario, out, codes, stream)
     if code is not None and code != 0:
@@ -258,8 +283,8 @@ def finish_live(scenario, out, codes, stream, replay=None):
     report = {
         "master": _timing(m["master"], m),
         "slave": _timing(s["slave"], s),
-        "forward": _direction(m["send"], s["receive"]),
-        "backward": _direction(s["send"], m["receive"]),
+        "forward": _direction(m["send"], s["receive"], s.get("dropped")),
+        "backward": _direction(s["send"], m["receive"], m.get("dropped")),
         "clock_offset": s["clock_offset"],
         "watchdog_trips": int(m["watchdog_trips"] + s["watchdog_trips"]),
         "vs_simulation": {"rms_xs": rms("xs"), "rms_fex": rms("fex"),
@@ -290,7 +315,7 @@ def _timing(part, station):
     return out
 
 
-def _direction(send, receive):
+def _direction(send, receive, dropped):
     return {"sent": int(send["sent"]), "received": int(receive["received"]),
             "lost": int(send["sent"] - receive["received"]),
             "reordered": int(receive["reordered"]),
@@ -298,7 +323,9 @@ def _direction(send, receive):
             "network_latency_p99": receive["network_latency_p99"],
             "network_latency_max": receive["network_latency_max"],
             "duplicates": int(receive["duplicates"]), "malformed": int(receive["malformed"]),
-            "send_errors": int(send["send_errors"])}
+            "send_errors": int(send["send_errors"]),
+            # what the receiving station refused, by cause (teledelay.live.link)
+            "dropped": dict(dropped or {})}
 
 
 def _ms(v):
@@ -316,6 +343,10 @@ def _summary(report, stream):
         stream.write(f"{d:<8} sent {x['sent']}, received {x['received']}, lost {x['lost']}, "
                      f"reordered {x['reordered']}, network latency mean "
                      f"{_ms(x['network_latency_mean'])}, p99 {_ms(x['network_latency_p99'])}\n")
+        refused = {c: v for c, v in x["dropped"].items() if v}
+        if refused:
+            stream.write(f"{d:<8} dropped by the receiver: "
+                         + ", ".join(f"{v} {c}" for c, v in refused.items()) + "\n")
     vs = report["vs_simulation"]
     fmt = (lambda v: "n/a" if v is None else f"{v:.3g}")
     stream.write(f"clock offset {report['clock_offset'] * 1e6:.1f} us, watchdog trips "

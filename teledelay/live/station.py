@@ -66,7 +66,10 @@ from .channel import EmulatedChannel
 from .clock import master_sync, now, request_slice, slave_sync, wait_until
 from .hand import HandInput, LiveHand
 from .monitor import Monitor
-from .wire import BYE, DATA, Endpoint, decode, encode
+from .auth import NO_KEY, ReplayWindow
+from .link import MAX_PER_SAMPLE, Link
+from .pairing import announcement
+from .wire import BYE, DATA, Endpoint
 
 __all__ = ["Station", "STATION_FILES", "EXIT_FAULT", "EXIT_INTERRUPTED", "DEFAULT_WATCHDOG",
            "side_columns"]
@@ -145,7 +148,8 @@ class Station:
 
     def __init__(self, side, scenario, listen, peer, watchdog=DEFAULT_WATCHDOG,
                  sync_timeout=10.0, spin=3e-4, fault_at=None, stop=None, lead=0.3,
-                 announce=None, realtime=False, device=None, hand_fd=None, monitor_fd=None):
+                 announce=None, realtime=False, device=None, hand_fd=None, monitor_fd=None,
+                 key=NO_KEY):
         from ..devices import open_device
         from ..simulation import build_loop
 
@@ -165,6 +169,7 @@ class Station:
         self.scheduling = "default"
         # bound first: an address that cannot be had is bad input, before anything runs
         self.endpoint = Endpoint(listen, peer)
+        self.link = Link(self.endpoint, key, side)
         loop = build_loop(scenario)
         self.loop = loop
         self.hand = self.hand_input = None
@@ -184,6 +189,8 @@ class Station:
         other = loop.slave if side == "master" else loop.master
         held = (loop.backward if side == "master" else loop.forward).held
         self.channel = EmulatedChannel(held, other.rest_packet)
+        self.window = ReplayWindow()
+        self.announcement = announcement(side, scenario, self.half, loop.setup.dt)
         self.arm = loop.setup.master if side == "master" else loop.setup.slave
         self.envelope = loop.envelope
         self.device = open_device(device, loop, side)
@@ -216,7 +223,6 @@ class Station:
         self.k = 0
         self.sent = 0
         self.peer_sent = None
-        self.malformed = 0
         self.trips = 0
         self.tripped_samples = 0
         self.status = COMPLETED
@@ -225,6 +231,10 @@ class Station:
         self.offset = 0.0
         self.start = 0.0
         self.warm_up_time = self.sync_time = None
+        self.offset = 0.0
+        self.slack = 0.005
+        self.started = False  # the loop's start instant is known
+        self.start_common = 0.0
 
     # ------------------------------------------------------------------ pieces
 
@@ -244,26 +254,44 @@ class Station:
         np.clip(self.hold, -lim, lim, out=self.hold)
         return self.hold
 
-    def _on_datagram(self, data, t_arrival):
-        msg = decode(data)
-        if msg is None:
-            self.malformed += 1
-            return
-        kind, index, sent, payload = msg
+    def _on_packet(self, packet, t_arrival):
+        """A packet of the session: a data packet to the channel if it is fresh and
+        plausible (see :mod:`.link` for what is dropped, and why), the peer's goodbye."""
+        kind, index = packet.kind, packet.index
         if kind == DATA:
+            link = self.link
+            if not 0 <= index < self.n:
+                link.drop("malformed")
+                return
+            if not self.window.fresh(index):
+                link.drop("replay")
+                return
+            clock = t_arrival + self.offset  # when it came, on the common time base
+            if packet.sent > clock + self.slack or (
+                    self.started and index > (clock - self.start_common) / self.dt
+                    + self.slack / self.dt + 2):
+                link.drop("stale")
+                return
+            payload = packet.payload
+            if payload.size != self.channel.rest.size or not all(
+                    map(math.isfinite, payload.tolist())):
+                link.drop("malformed")
+                return
+            self.window.mark(index)
             if self.channel.put(index, payload):
                 i = self.channel.received - 1
                 if i < self.latency.size:
-                    self.latency[i] = t_arrival + self.offset - sent
+                    self.latency[i] = t_arrival + self.offset - packet.sent
         elif kind == BYE:
-            self.peer_sent = int(index)
+            if 0 <= index <= self.n and index >= self.channel.received:
+                self.peer_sent = int(index)
+            else:
+                self.link.drop("malformed")
+        # a clock exchange's straggler of this session, after the start: nothing to do
 
-    def _on_sync_data(self, msg, t_arrival):
-        kind, index, sent, payload = msg
-        if kind == DATA and self.channel.put(index, payload):
-            i = self.channel.received - 1
-            if i < self.latency.size:
-                self.latency[i] = t_arrival + self.offset - sent
+    def _on_sync_data(self, packet, t_arrival):
+        if packet.kind == DATA:
+            self._on_packet(packet, t_arrival)
 
     def _warm_up(self):
         """Load (or compile) every kernel the loop calls, before the clocks are aligned."""
@@ -289,10 +317,11 @@ class Station:
         while ep.receive() is not None:  # what came before this station was ready
             pass
         if self.side == "master":
-            self.sync = master_sync(ep, self.sync_timeout, self.lead, self._on_sync_data, stop)
+            self.sync = master_sync(self.link, self.announcement, self.sync_timeout,
+                                    self.lead, self._on_sync_data, stop)
         else:
-            self.sync = slave_sync(ep, self.sync_timeout, on_data=self._on_sync_data,
-                                   stop=stop)
+            self.sync = slave_sync(self.link, self.announcement, self.sync_timeout,
+                                   on_data=self._on_sync_data, stop=stop)
         self.sync_time = now() - began - self.warm_up_time
         restore = self._enter_realtime() if self.realtime else None
         if restore is None:
@@ -309,6 +338,11 @@ class Station:
                     os.sched_setscheduler(0, restore[0], os.sched_param(restore[1]))
                 except OSError:
                     pass
+
+    def close(self):
+        """Let the socket go (a station that will not run: refused at pairing)."""
+        self.endpoint.close()
+        self.device.close()
 
     def _park(self):
         """Leave the device in its safe state (gravity held at the last reading) and
@@ -338,6 +372,12 @@ class Station:
         self.offset = self.sync.offset  # this clock + offset = the common time base
         start = self.sync.start
         self.start = start
+        self.start_common = start + self.offset
+        # how far ahead of this clock a peer's stamp may be: the exchange's uncertainty
+        # (half its best round trip) and a margin for the clocks' drift over the run
+        rt = self.sync.round_trip
+        self.slack = 0.005 + (0.0 if rt is None else 0.5 * rt)
+        self.started = True
         if self._announce is not None:
             self._announce(f"station {self.side}: "
                            + (f"clocks aligned (offset {self.offset * 1e6:.1f} us, round trip "
@@ -378,11 +418,12 @@ class Station:
             t0 = now()
             self.starts[k] = t0
             mark = self.marks[k]
-            while True:
-                got = ep.receive_stamped()
+            for _ in range(MAX_PER_SAMPLE):  # bounded: a flood waits in the kernel
+                got = self.link.receive()
                 if got is None:
                     break
-                self._on_datagram(*got)
+                if got:
+                    self._on_packet(*got)
             t = k * dt
             if self.hand_input is not None:  # the person's newest position, from t_k on
                 x_h = self.hand_input.poll()
@@ -434,7 +475,7 @@ class Station:
             else:
                 tau[:] = cmd.tau
                 f_out = cmd.force
-            ep.send(encode(DATA, k, now() + self.offset, cmd.packet))
+            self.link.send(DATA, k, now() + self.offset, cmd.packet)
             self.sent += 1
             mark[4] = now()
             self._record(row, t, x_now, xd_now, force, f_out, g, off, q, c_sig, nsig,
@@ -473,16 +514,17 @@ class Station:
         if self.monitor is not None:
             self.monitor.end(self.status, self.message)
         for _ in range(3):  # a datagram may be lost: said three times
-            ep.send(encode(BYE, self.sent, now() + self.offset, np.zeros(0)))
+            self.link.send(BYE, self.sent, now() + self.offset, np.zeros(0))
         # the peer's last packets, until it says it is done (a peer that never answered
         # or that is far behind is not waited for long)
         heard = self.sync is not None and self.sync.synced or self.channel.received > 0
         until = now() + (self.linger if heard else 0.05)
         while now() < until and self.peer_sent is None:
             if ep.wait_readable(until - now()):
-                got = ep.receive_stamped()
-                if got is not None:
-                    self._on_datagram(*got)
+                got = self.link.receive()
+                if got:
+                    self._on_packet(*got)
+        ep.kernel_drops()  # read while the socket is open: the count is kept
         ep.close()
         return {NON_FINITE: EXIT_FAULT, INTERRUPTED: EXIT_INTERRUPTED}.get(self.status, 0)
 
@@ -545,7 +587,7 @@ class Station:
                    "lost": int(self.peer_sent - ch.received) if self.peer_sent is not None
                    else int(gaps),
                    "reordered": int(ch.reordered), "duplicates": int(ch.duplicates),
-                   "malformed": int(ch.malformed + self.malformed),
+                   "malformed": int(ch.malformed + self.link.dropped["malformed"]),
                    "network_latency_mean": stat(lat, np.mean),
                    "network_latency_p99": stat(lat, lambda v: np.percentile(v, 99)),
                    "network_latency_max": stat(lat, np.max)}
@@ -557,6 +599,7 @@ class Station:
                 "clock": self.sync.as_dict() if self.sync else None,
                 "warm_up_time": self.warm_up_time, "sync_time": self.sync_time,
                 "scheduling": self.scheduling,
+                "dropped": self.link.dropped,
                 "watchdog": self.watchdog, "watchdog_trips": int(self.trips),
                 "tripped_samples": int(self.tripped_samples),
                 **({} if self.hand is None else {"hand": {

@@ -1,67 +1,117 @@
-"""Packets on the wire: a small fixed header, then the float64 payload.
+"""Packets on the wire: a small fixed header, the payload, and a tag.
 
-Header (little endian, 28 bytes)::
+Header (little endian, 36 bytes)::
 
     magic    4 bytes  b"TDLV"
     version  uint8    WIRE_VERSION
-    kind     uint8    DATA, SYNC_REQUEST, SYNC_REPLY or BYE
-    (pad)    2 bytes
+    kind     uint8    DATA, SYNC_REQUEST, SYNC_REPLY, BYE or HELLO
+    role     uint8    the sender's: MASTER or SLAVE
+    (pad)    1 byte
+    session  uint64   the pair's session (see :mod:`.pairing`; a HELLO: the sender's nonce)
     index    int64    the sender's sample index (a sequence number for the clock exchange)
     sent     float64  the sender's clock at sending, on the common time base (s)
-    width    uint32   the number of float64 values that follow
+    width    uint32   the payload's length: float64 values (a HELLO: bytes of JSON)
 
-A data packet's payload is laid out by the sending half's ``sends`` (the receiving
-half's ``receives``, checked equal when the loop is built). A datagram whose magic,
-version, kind or width does not match is dropped and counted, never handed on.
+then the payload, then the tag: 16 bytes of keyed BLAKE2b under the pair's key over all
+that comes before it (:mod:`.auth`). A data packet's payload is laid out by the sending
+half's ``sends`` (the receiving half's ``receives``, checked equal when the loop is
+built). :func:`decode` refuses a datagram whose tag, magic, version, kind or width does
+not match with :class:`Dropped`, naming the cause; nothing of it is handed on.
 
 The transport is plain UDP (one datagram per packet, no connection, no queue): a late
 packet is worth less than the next one, so nothing is retransmitted and the receiver
-keeps the newest by stamp (see :mod:`teledelay.live.channel`).
+keeps the newest by stamp (see :mod:`teledelay.live.channel`). A station's socket is
+connected to its peer: the kernel delivers only datagrams from the peer's address.
 """
 
 import errno
+import os
 import platform
 import socket
 import struct
 import sys
 import time
+from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["MAGIC", "WIRE_VERSION", "DATA", "SYNC_REQUEST", "SYNC_REPLY", "BYE", "HEADER",
-           "encode", "decode", "parse_address", "Endpoint"]
+from .auth import NO_KEY, TAG_SIZE, check, sign
+
+__all__ = ["MAGIC", "WIRE_VERSION", "DATA", "SYNC_REQUEST", "SYNC_REPLY", "BYE", "HELLO",
+           "MASTER", "SLAVE", "ROLES", "HEADER", "Packet", "Dropped", "encode", "decode",
+           "parse_address", "Endpoint"]
 
 MAGIC = b"TDLV"
-WIRE_VERSION = 1
-DATA, SYNC_REQUEST, SYNC_REPLY, BYE = 1, 2, 3, 4
-HEADER = struct.Struct("<4sBBxxqdI")
-_KINDS = (DATA, SYNC_REQUEST, SYNC_REPLY, BYE)
+WIRE_VERSION = 2
+DATA, SYNC_REQUEST, SYNC_REPLY, BYE, HELLO = 1, 2, 3, 4, 5
+MASTER, SLAVE = 0, 1
+ROLES = {"master": MASTER, "slave": SLAVE}
+HEADER = struct.Struct("<4sBBBxQqdI")
+_KINDS = (DATA, SYNC_REQUEST, SYNC_REPLY, BYE, HELLO)
 MAX_DATAGRAM = 65507
 # the kernel's receive time stamp of each datagram (Linux SO_TIMESTAMPNS, the generic
 # value, not exposed by the socket module): the network latency is measured to the
 # datagram's arrival, not to the sample that reads it
-_SO_TIMESTAMPNS = 35 if (sys.platform.startswith("linux") and platform.machine() in
-                         ("x86_64", "aarch64", "arm64", "i686", "armv7l")) else None
+_LINUX = sys.platform.startswith("linux") and platform.machine() in (
+    "x86_64", "aarch64", "arm64", "i686", "armv7l")
+_SO_TIMESTAMPNS = 35 if _LINUX else None
 _TIMESPEC = struct.Struct("@qq")
 
 
-def encode(kind, index, sent, payload):
-    """The bytes of one packet (``payload`` a float64 vector)."""
-    p = np.ascontiguousarray(payload, dtype="<f8")
-    return HEADER.pack(MAGIC, WIRE_VERSION, kind, int(index), float(sent), p.size) + p.tobytes()
+class Packet(NamedTuple):
+    """A datagram that checked: its header's fields and its payload (float64 values, or
+    the bytes of a HELLO)."""
+
+    kind: int
+    role: int
+    session: int
+    index: int
+    sent: float
+    payload: object
 
 
-def decode(data):
-    """``(kind, index, sent, payload)`` of a datagram, or ``None`` if it is not one of ours."""
-    if len(data) < HEADER.size:
-        return None
-    magic, version, kind, index, sent, width = HEADER.unpack_from(data)
-    if magic != MAGIC or version != WIRE_VERSION or kind not in _KINDS:
-        return None
-    if len(data) != HEADER.size + 8 * width:
-        return None
-    payload = np.frombuffer(data, dtype="<f8", count=width, offset=HEADER.size)
-    return kind, index, sent, payload
+class Dropped(Exception):
+    """A datagram refused, with its ``cause`` (``"auth"``, ``"malformed"``)."""
+
+    def __init__(self, cause, why=""):
+        super().__init__(f"{cause}: {why}" if why else cause)
+        self.cause = cause
+
+
+def encode(kind, index, sent, payload, key=NO_KEY, role=MASTER, session=0):
+    """The bytes of one packet, signed with ``key``: ``payload`` a float64 vector, or
+    ``bytes`` for a HELLO."""
+    if kind == HELLO:
+        body = bytes(payload)
+        width = len(body)
+    else:
+        p = np.ascontiguousarray(payload, dtype="<f8")
+        body, width = p.tobytes(), p.size
+    data = HEADER.pack(MAGIC, WIRE_VERSION, kind, role, session, int(index), float(sent),
+                       width) + body
+    return data + sign(key, data)
+
+
+def decode(data, key=NO_KEY):
+    """The :class:`Packet` of a datagram signed with ``key``; :class:`Dropped` otherwise.
+
+    The tag is checked first: nothing of a datagram that does not carry it is read.
+    """
+    if len(data) < HEADER.size + TAG_SIZE:
+        raise Dropped("malformed", f"{len(data)} bytes, shorter than a packet")
+    if not check(key, data):
+        raise Dropped("auth", "the tag does not check")
+    magic, version, kind, role, session, index, sent, width = HEADER.unpack_from(data)
+    if magic != MAGIC or version != WIRE_VERSION or kind not in _KINDS or role > SLAVE:
+        raise Dropped("malformed", "not a packet of this version")
+    body = len(data) - HEADER.size - TAG_SIZE
+    if body != (width if kind == HELLO else 8 * width):
+        raise Dropped("malformed", "the width does not match the datagram")
+    if kind == HELLO:
+        payload = bytes(data[HEADER.size:HEADER.size + width])
+    else:
+        payload = np.frombuffer(data, dtype="<f8", count=width, offset=HEADER.size)
+    return Packet(kind, role, session, index, sent, payload)
 
 
 def parse_address(text, what):
@@ -80,7 +130,9 @@ def parse_address(text, what):
 
 
 class Endpoint:
-    """A non-blocking UDP socket bound to ``listen`` that talks to ``peer``."""
+    """A non-blocking UDP socket bound to ``listen`` and connected to ``peer``: the
+    kernel hands it datagrams from ``peer`` only (from anywhere else they are dropped
+    before any of this station's work)."""
 
     def __init__(self, listen, peer):
         family = socket.AF_INET6 if ":" in listen[0] else socket.AF_INET
@@ -92,6 +144,9 @@ class Endpoint:
         self.sock.bind(listen)
         self.sock.setblocking(False)
         self.peer = peer
+        self.sock.connect(peer)
+        self.peer_address = self.sock.getpeername()[:2]
+        self._overflow_last = 0  # the kernel's drop count when last read (the socket closed)
         self.send_errors = 0
         self.kernel_stamps = False
         if _SO_TIMESTAMPNS is not None:
@@ -102,9 +157,10 @@ class Endpoint:
                 pass
 
     def send(self, data):
-        """Send one datagram; a refused or failed send is counted, never raised."""
+        """Send one datagram to the peer; a refused or failed send is counted, never
+        raised."""
         try:
-            self.sock.sendto(data, self.peer)
+            self.sock.send(data)
             return True
         except OSError:
             self.send_errors += 1
@@ -116,27 +172,46 @@ class Endpoint:
         return None if got is None else got[0]
 
     def receive_stamped(self):
-        """``(datagram, arrival)`` of the next datagram waiting, or ``None``: ``arrival``
-        on the monotonic clock, from the kernel's stamp where there is one."""
+        """``(datagram, arrival, source)`` of the next datagram waiting, or ``None``:
+        ``arrival`` on the monotonic clock, from the kernel's stamp where there is one;
+        ``source`` the sender's ``(host, port)``."""
         while True:
             try:
-                if self.kernel_stamps:
-                    data, anc, _, _ = self.sock.recvmsg(MAX_DATAGRAM, 64)
-                    for level, kind, raw in anc:
-                        if (level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS
-                                and len(raw) >= _TIMESPEC.size):
-                            sec, nsec = _TIMESPEC.unpack_from(raw)
-                            mono, real = time.monotonic(), time.time()
-                            return data, sec + nsec * 1e-9 - (real - mono)
-                    return data, time.monotonic()
-                data, _ = self.sock.recvfrom(MAX_DATAGRAM)
-                return data, time.monotonic()
+                data, anc, _, source = self.sock.recvmsg(MAX_DATAGRAM, 64)
             except BlockingIOError:
                 return None
             except OSError as exc:  # an ICMP error reported on the socket: skip it
                 if exc.errno in (errno.ECONNREFUSED, errno.EHOSTUNREACH, errno.ENETUNREACH):
                     continue
                 return None
+            arrival = None
+            for level, kind, raw in anc:
+                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and \
+                        len(raw) >= _TIMESPEC.size:
+                    sec, nsec = _TIMESPEC.unpack_from(raw)
+                    arrival = sec + nsec * 1e-9 - (time.time() - time.monotonic())
+            source = None if source is None else source[:2]
+            return data, (time.monotonic() if arrival is None else arrival), source
+
+    def kernel_drops(self):
+        """Datagrams the kernel dropped for this socket, its buffer full: the ``drops`` of
+        its line in ``/proc/net/udp`` (Linux; 0 elsewhere). Read now; once the socket is
+        closed, the count read last."""
+        try:
+            inode = str(os.fstat(self.sock.fileno()).st_ino)
+        except OSError:
+            return self._overflow_last
+        for table in ("/proc/net/udp", "/proc/net/udp6"):
+            try:
+                with open(table) as fh:
+                    for line in fh:
+                        fields = line.split()
+                        if len(fields) > 12 and fields[9] == inode:
+                            self._overflow_last = int(fields[-1])
+                            return self._overflow_last
+            except (OSError, ValueError):
+                continue
+        return self._overflow_last
 
     def wait_readable(self, timeout):
         """True when a datagram is waiting, after up to ``timeout`` s."""
