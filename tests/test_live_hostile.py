@@ -27,6 +27,7 @@ import pytest
 
 import teledelay
 from teledelay.live.auth import NO_KEY, REPLAY_WINDOW, ReplayWindow, new_key, write_key_file
+from teledelay.live.link import Link
 from teledelay.live.loopback import RunKey, free_ports, read_station_csv
 from teledelay.live.wire import (BYE, DATA, HEADER, HELLO, SYNC_REPLY, SYNC_REQUEST, Endpoint,
                                  encode)
@@ -162,7 +163,7 @@ def test_keygen_writes_a_key_only_its_owner_reads_and_never_overwrites(tmp_path)
 
 
 @pytest.mark.parametrize("case", ["no key off loopback", "key readable by others",
-                                  "not a key", "peer is listen"])
+                                  "not a key", "the zero key", "peer is listen"])
 def test_a_station_refuses_what_cannot_be_trusted_in_one_line(tmp_path, case):
     key = tmp_path / "pair.key"
     write_key_file(key)
@@ -173,9 +174,9 @@ def test_a_station_refuses_what_cannot_be_trusted_in_one_line(tmp_path, case):
     elif case == "key readable by others":
         os.chmod(key, 0o644)
         extra = ["--key", str(key)]
-    elif case == "not a key":
+    elif case in ("not a key", "the zero key"):
         bad = tmp_path / "bad.key"
-        bad.write_text("not hex\n")
+        bad.write_text("not hex\n" if case == "not a key" else "0" * 64 + "\n")
         os.chmod(bad, 0o600)
         extra = ["--key", str(bad)]
     else:
@@ -224,7 +225,10 @@ def test_a_clock_reply_that_cannot_be_one_is_refused_not_obeyed():
 
     asked = {3: 100.0}
 
-    def reply(*values, index=3):
+    def reply(*values, index=3, again=False):
+        if not again:  # a fresh exchange: request 3 sent at 100.0, not answered yet
+            asked.clear()
+            asked[3] = 100.0
         return _clock_reply(Packet(SYNC_REPLY, 0, 1, index, 0.0, np.array(values, float)),
                             asked, 100.001, 10.0)
 
@@ -235,6 +239,86 @@ def test_a_clock_reply_that_cannot_be_one_is_refused_not_obeyed():
     assert reply(100.0, 200.0, 200.0001, 200.3, index=4) is None     # not a request of ours
     assert reply(99.0, 200.0, 200.0001, 200.3) is None               # another send time
     assert reply(100.0, 200.0, 199.0, 200.3) is None                 # answered before asked
+    assert reply(100.0, 200.0, 200.0001, 200.3) is not None
+    assert reply(100.0, 200.0, 200.0001, 200.3, again=True) is None  # answered already
+
+
+def _master_alone(key, ports, peer_does, timeout=0.6):
+    """``master_sync`` in this process, its peer a socket that ``peer_does(peer, link)``
+    drives from the slave's address: what the exchange returned, and the master's link."""
+    from teledelay.live.clock import master_sync
+    from teledelay.live.pairing import announcement
+
+    loop = teledelay.simulation.build_loop(teledelay.scenario.load_scenario("paper-fig3"))
+    sc = teledelay.scenario.load_scenario("paper-fig3")
+    link = Link(Endpoint(("127.0.0.1", ports[0]), ("127.0.0.1", ports[1])), key, "master")
+    peer = Endpoint(("127.0.0.1", ports[1]), ("127.0.0.1", ports[0]))
+    stop = threading.Event()
+    thread = threading.Thread(target=peer_does, args=(peer, stop), daemon=True)
+    thread.start()
+    try:
+        got = master_sync(link, announcement("master", sc, loop.master, 1e-3), timeout)
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+        peer.close()
+        link.endpoint.close()
+    return got, link
+
+
+def _reflect(peer, stop):
+    while not stop.is_set():
+        data = peer.receive() if peer.wait_readable(0.01) else None
+        if data is not None:
+            peer.send(data)
+
+
+def test_a_stations_own_hello_sent_back_or_an_old_one_replayed_ends_nothing():
+    """A HELLO that cannot be shown fresh (echoing none of this station's nonces) is
+    answered, never compared: reflected or replayed, it cannot end an honest run."""
+    from teledelay.live.pairing import announcement, encode_announcement, new_nonce
+
+    key = new_key()
+    got, link = _master_alone(key, free_ports(2), _reflect)
+    assert got.synced is False and link.dropped["session"] > 0  # its own nonce, dropped
+    # an old slave's HELLO whose scenario differs (delay 0.2), replayed: answered only
+    sc = teledelay.scenario.load_scenario("paper-fig3", overrides={"delay.forward": 0.2})
+    half = teledelay.simulation.build_loop(sc).slave
+    nonce = new_nonce()
+    old = encode(HELLO, 0, 0.0, encode_announcement(announcement("slave", sc, half, 1e-3),
+                                                    nonce), key=key, role=1, session=nonce)
+
+    def replay(peer, stop):
+        while not stop.is_set():
+            peer.send(old)
+            time.sleep(0.01)
+
+    got, link = _master_alone(key, free_ports(2), replay)
+    assert got.synced is False
+
+
+@pytest.mark.parametrize("body", [b"[" * 60000, b'{"a":' * 990 + b"1" + b"}" * 990,
+                                  b"types", b"\xff\xfe"])
+def test_a_malformed_hello_with_the_right_key_is_dropped(body):
+    """What a buggy peer could send: deep nesting, wrong types, not text; dropped as
+    malformed, never a traceback."""
+    from teledelay.live.pairing import announcement, new_nonce
+
+    key = new_key()
+    nonce = new_nonce()
+    if body == b"types":
+        sc = teledelay.scenario.load_scenario("paper-fig3")
+        ann = announcement("slave", sc, teledelay.simulation.build_loop(sc).slave, 1e-3)
+        body = json.dumps(dict(ann, sends=5, receives=5, nonce=nonce)).encode()
+    bad = encode(HELLO, 0, 0.0, body, key=key, role=1, session=nonce)
+
+    def send(peer, stop):
+        while not stop.is_set():
+            peer.send(bad)
+            time.sleep(0.01)
+
+    got, link = _master_alone(key, free_ports(2), send)
+    assert got.synced is False and link.dropped["malformed"] > 0
 
 
 def test_a_slave_paired_by_nobody_never_starts_and_says_so(tmp_path):

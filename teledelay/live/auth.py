@@ -95,6 +95,9 @@ def read_key_file(path):
     if len(key) != KEY_SIZE:
         raise ValueError(f"{path}: expected a key of {2 * KEY_SIZE} hex digits "
                          "(teledelay keygen writes one)")
+    if key == NO_KEY:
+        raise ValueError(f"{path}: all zeros, the key everybody has (teledelay keygen "
+                         "writes a fresh one)")
     return key
 
 

@@ -149,20 +149,9 @@ def master_sync(link, announcement, timeout, lead=0.3, on_data=None, stop=None):
             continue
         packet, t1 = got
         if packet.kind == HELLO:
-            theirs = decode_announcement(packet)
-            if theirs is None:
-                link.drop("malformed")
-                continue
-            if "echo" not in theirs:  # answered whatever it says, so that the peer can
-                link.send(HELLO, packet.index, now(),   # name what differs too
-                          encode_announcement(announcement, nonce, echo=packet.session),
-                          session=nonce)
-            wrong = differences(announcement, theirs)
-            if wrong:
-                raise PairingError(f"the {theirs['role']} station does not make one loop "
-                                   "with this master: " + "; ".join(wrong))
-            if len(offered) < 64 and "echo" not in theirs:
-                offered[session_id(nonce, packet.session)] = packet.session
+            theirs = _on_hello(link, packet, announcement, nonce, "master")
+            if theirs is not None and len(offered) < 64:
+                offered[session_id(nonce, theirs)] = theirs
         elif packet.kind == SYNC_REQUEST:
             if link.session is None and packet.session in offered:
                 link.session = packet.session  # the slave has seen this master's nonce
@@ -228,21 +217,12 @@ def slave_sync(link, announcement, timeout, exchanges=24, interval=0.005, on_dat
                 continue
             packet, t3 = got
             if packet.kind == HELLO:
-                theirs = decode_announcement(packet)
-                if theirs is None:
-                    link.drop("malformed")
-                    continue
-                if "echo" in theirs and theirs["echo"] != nonce:
-                    link.drop("stale")  # an answer to another exchange's HELLO
-                    continue
-                wrong = differences(announcement, theirs)
-                if wrong:
-                    for _ in range(3):  # so that the peer can name what differs too
-                        link.send(HELLO, sent, now(), hello, session=nonce)
-                    raise PairingError(f"the {theirs['role']} station does not make one "
-                                       "loop with this slave: " + "; ".join(wrong))
-                if link.session is None and "echo" in theirs:
-                    link.session = session_id(packet.session, nonce)
+                theirs = _on_hello(link, packet, announcement, nonce, "slave")
+                if theirs is not None and link.session is None:
+                    link.session = session_id(theirs, nonce)
+                    # a fresh announcement of this slave for the master, before the
+                    # first clock request of the session
+                    _answer(link, packet, announcement, nonce)
             elif packet.kind == SYNC_REPLY and link.session is not None:
                 reply = _clock_reply(packet, asked, t3, timeout)
                 if reply is None:
@@ -257,6 +237,45 @@ def slave_sync(link, announcement, timeout, exchanges=24, interval=0.005, on_dat
                 on_data(packet, t3)
             else:
                 link.drop("session")
+
+
+def _answer(link, packet, announcement, nonce):
+    """This station's announcement, echoing the nonce of the HELLO ``packet``."""
+    link.send(HELLO, packet.index, now(),
+              encode_announcement(announcement, nonce, echo=packet.session), session=nonce)
+
+
+def _on_hello(link, packet, announcement, nonce, side):
+    """A HELLO from the peer; the peer's nonce when it is a fresh announcement that
+    matches this station's, else None.
+
+    A HELLO that echoes no nonce may be a replay (of an earlier session with the same
+    key, or this station's own, reflected): it is answered with this station's
+    announcement echoing its nonce, and nothing more. Only one that echoes this
+    station's own nonce is fresh, and only a fresh one is compared: a difference is
+    then refused (``PairingError``), after this station's answer, so that the peer
+    names it too. An answer to another nonce is dropped as ``stale``.
+    """
+    theirs = decode_announcement(packet)
+    if theirs is None:
+        link.drop("malformed")
+        return None
+    if packet.session == nonce:  # this station's own HELLO, sent back
+        link.drop("session")
+        return None
+    if "echo" not in theirs:
+        _answer(link, packet, announcement, nonce)
+        return None
+    if theirs["echo"] != nonce:
+        link.drop("stale")
+        return None
+    wrong = differences(announcement, theirs)
+    if wrong:
+        for _ in range(3):  # a datagram may be lost
+            _answer(link, packet, announcement, nonce)
+        raise PairingError(f"the {theirs['role']} station does not make one loop with "
+                           f"this {side}: " + "; ".join(wrong))
+    return packet.session
 
 
 def _clock_reply(packet, asked, t3, timeout):
@@ -274,4 +293,5 @@ def _clock_reply(packet, asked, t3, timeout):
         return None
     if not (t3 <= start - theta <= t3 + timeout):
         return None
+    del asked[packet.index]  # answered: a second reply to it is a replay
     return delta, theta, start

@@ -49,9 +49,9 @@ def station_env(**extra):
     session of its own (``start_new_session``): on Linux each session is a group of its
     own for the fair scheduler (autogroups), so the two stations are weighed as two
     light groups rather than one with their parent, and on waking they are run before
-    a busy group's tasks (a browser's, on the console: on two cores, 19-51 deadline
-    misses in 20000 instead of 507-2002, ``benchmarks/console.py``). The parent passes
-    Ctrl-C on to them itself.
+    a busy group's tasks (a browser's, on the console: on two cores, 16-51 deadline
+    misses per station in 20000 instead of 440-960, ``benchmarks/console.py``). The
+    parent passes Ctrl-C on to them itself.
     """
     return dict(os.environ, PYTHONUNBUFFERED="1", **{STOP_WITH_PARENT: "1"}, **extra)
 

@@ -11,6 +11,12 @@ one the scenario describes). Each side compares the other's with its own
 capability exchange of the haptic codecs' standard (IEEE 1918.1.1) has the two ends of
 a haptic session agree on what they exchange before any of it flows.
 
+Each station announces itself unasked, with a fresh nonce, and answers an unasked HELLO
+with its own announcement echoing that HELLO's nonce. Only an answer to this station's
+own nonce is fresh, and only a fresh announcement is compared: an unasked one may be a
+replay from an earlier session with the same key, or this station's own sent back, and
+must not end an honest run (it is answered, and nothing more).
+
 The session is :func:`session_id` of the two nonces: every later packet carries it, so
 a packet of an earlier session (replayed, or a station left over from another run with
 the same key) is dropped. The master fixes the session only when a clock request
@@ -59,13 +65,36 @@ def decode_announcement(packet):
     must be the one its header carries)."""
     try:
         body = json.loads(bytes(packet.payload).decode())
-    except (UnicodeDecodeError, ValueError):
+    except (UnicodeDecodeError, ValueError, RecursionError):
         return None
-    keys = ("role", "wire", "controller", "sends", "receives", "dt", "scenario", "nonce")
-    if not isinstance(body, dict) or not all(k in body for k in keys) or \
-            body["nonce"] != packet.session:
+    if not isinstance(body, dict) or any(not isinstance(body.get(k), t)
+                                         for k, t in _FIELDS.items()):
         return None
+    if body["nonce"] != packet.session or body["role"] not in ("master", "slave") or \
+            not isinstance(body.get("echo", 0), int) or not _depth_at_most(
+                body["scenario"], 6):
+        return None
+    for fields in (body["sends"], body["receives"]):
+        if not all(isinstance(f, list) and len(f) == 2 and isinstance(f[0], str)
+                   and isinstance(f[1], int) for f in fields):
+            return None
     return body
+
+
+# an announcement's fields and their JSON types
+_FIELDS = {"role": str, "wire": int, "controller": str, "sends": list, "receives": list,
+           "dt": (int, float), "scenario": dict, "nonce": int}
+
+
+def _depth_at_most(value, limit):
+    """Whether ``value`` nests dicts and lists at most ``limit`` deep (a scenario: 3)."""
+    level = [value]
+    for _ in range(limit + 1):
+        level = [v for x in level if isinstance(x, (dict, list))
+                 for v in (x.values() if isinstance(x, dict) else x)]
+        if not level:
+            return True
+    return False
 
 
 def _flat(value, prefix=""):
