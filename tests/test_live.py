@@ -362,6 +362,28 @@ def _state(pid):
         return "gone"
 
 
+def test_what_the_emulated_channel_drops_is_counted_beside_the_wire(tmp_path):
+    out = tmp_path / "live"
+    overrides = {"simulation.duration": 2.0, "delay.loss": 0.1, "delay.burst": 2.0}
+    proc = _cli("live", "paper-fig3", *[a for k, v in overrides.items()
+                                        for a in ("--set", f"{k}={v}")], "--out", str(out))
+    assert proc.returncode == 0, proc.stderr + proc.stdout
+    loop = json.loads((out / "loop.json").read_text())
+    # the very schedule the stations compute: each direction's packets it never releases
+    sc = load_scenario("paper-fig3", overrides=overrides)
+    n = 2000
+    for direction, held in zip(("forward", "backward"),
+                               make_schedules(sc["delay"], n, sc["simulation"]["dt"])):
+        released = np.zeros(n, dtype=bool)
+        released[np.unique(held[held >= 0])] = True
+        # lost: sent before the newest packet released (later ones were on their way)
+        horizon = min(loop[direction]["sent"], int(held.max()) + 1)
+        want = int(np.count_nonzero(~released[:horizon]))
+        assert loop[direction]["emulated_lost"] == want, (direction, want)
+        assert 0.05 * horizon < want < 0.2 * horizon  # about the 10 % asked for
+    assert "the emulated channel dropped" in proc.stdout
+
+
 def test_sigint_stops_both_stations_and_keeps_what_was_recorded(tmp_path):
     out = tmp_path / "live"
     proc = subprocess.Popen([sys.executable, "-m", "teledelay.cli", "live", "paper-fig3",

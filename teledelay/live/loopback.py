@@ -324,6 +324,8 @@ def _direction(send, receive, dropped):
             "network_latency_max": receive["network_latency_max"],
             "duplicates": int(receive["duplicates"]), "malformed": int(receive["malformed"]),
             "send_errors": int(send["send_errors"]),
+            # what the scenario's channel drops on purpose (loss, bursts), not the wire
+            "emulated_lost": int(receive.get("emulated_lost", 0)),
             # what the receiving station refused, by cause (teledelay.live.link)
             "dropped": dict(dropped or {})}
 
@@ -343,6 +345,10 @@ def _summary(report, stream):
         stream.write(f"{d:<8} sent {x['sent']}, received {x['received']}, lost {x['lost']}, "
                      f"reordered {x['reordered']}, network latency mean "
                      f"{_ms(x['network_latency_mean'])}, p99 {_ms(x['network_latency_p99'])}\n")
+        if x["emulated_lost"]:
+            stream.write(f"{d:<8} the emulated channel dropped {x['emulated_lost']} of "
+                         f"{x['sent']} ({100.0 * x['emulated_lost'] / max(x['sent'], 1):.1f} "
+                         "%: the scenario's loss and bursts), on top of the wire's\n")
         refused = {c: v for c, v in x["dropped"].items() if v}
         if refused:
             stream.write(f"{d:<8} dropped by the receiver: "

@@ -581,8 +581,14 @@ class Station:
         ch = self.channel
         lat = self.latency[:min(ch.received, self.latency.size)]
         gaps = (ch.newest + 1 - ch.received) if ch.newest >= 0 else 0
+        # the peer's packets the scenario's channel drops (its loss and bursts): never
+        # released, though sent before the newest it does release (those after it were
+        # still on their way when the run ended); on top of what the network lost
+        told = self.peer_sent if self.peer_sent is not None else ch.newest + 1
+        horizon = int(ch.releasable[-1]) + 1 if ch.releasable.size else 0
+        emulated = int(np.count_nonzero(~ch.is_releasable[:max(0, min(told, horizon))]))
         receive = {"direction": "backward" if self.side == "master" else "forward",
-                   "received": int(ch.received),
+                   "received": int(ch.received), "emulated_lost": emulated,
                    "peer_sent": self.peer_sent,
                    "lost": int(self.peer_sent - ch.received) if self.peer_sent is not None
                    else int(gaps),
