@@ -320,7 +320,7 @@ def _cmd_station(args):
         except OSError as exc:
             raise ScenarioError(f"{what}: cannot resolve {host!r} "
                                 f"({exc.strerror or exc})") from None
-    if str(args.listen) == str(args.peer) or listen == peer:
+    if listen == peer:
         raise ScenarioError(f"--peer: {args.peer} is this station's own --listen address")
     from .live.auth import NO_KEY, read_key_file
 

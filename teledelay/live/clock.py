@@ -127,7 +127,7 @@ def master_sync(link, announcement, timeout, lead=0.3, on_data=None, stop=None):
     """
     give_up = now() + timeout
     nonce = new_nonce()
-    offered = {}  # session -> the slave's nonce, for each HELLO answered
+    offered = set()  # the sessions of the slave's fresh announcements
     start = None
     answered = 0
     announced = 0.0  # when this master last announced itself unasked
@@ -151,7 +151,7 @@ def master_sync(link, announcement, timeout, lead=0.3, on_data=None, stop=None):
         if packet.kind == HELLO:
             theirs = _on_hello(link, packet, announcement, nonce, "master")
             if theirs is not None and len(offered) < 64:
-                offered[session_id(nonce, theirs)] = theirs
+                offered.add(session_id(nonce, theirs))
         elif packet.kind == SYNC_REQUEST:
             if link.session is None and packet.session in offered:
                 link.session = packet.session  # the slave has seen this master's nonce

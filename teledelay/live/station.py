@@ -231,7 +231,6 @@ class Station:
         self.offset = 0.0
         self.start = 0.0
         self.warm_up_time = self.sync_time = None
-        self.offset = 0.0
         self.slack = 0.005
         self.started = False  # the loop's start instant is known
         self.start_common = 0.0
@@ -281,7 +280,7 @@ class Station:
             if self.channel.put(index, payload):
                 i = self.channel.received - 1
                 if i < self.latency.size:
-                    self.latency[i] = t_arrival + self.offset - packet.sent
+                    self.latency[i] = clock - packet.sent
         elif kind == BYE:
             if 0 <= index <= self.n and index >= self.channel.received:
                 self.peer_sent = int(index)
@@ -579,6 +578,7 @@ class Station:
                        "p99": stat(spans[:, i], lambda v: np.percentile(v, 99))}
                 for i, name in enumerate(PHASES)}
         ch = self.channel
+        dropped = self.link.dropped  # the kernel's count read once
         lat = self.latency[:min(ch.received, self.latency.size)]
         gaps = (ch.newest + 1 - ch.received) if ch.newest >= 0 else 0
         # the peer's packets the scenario's channel drops (its loss and bursts): never
@@ -593,7 +593,7 @@ class Station:
                    "lost": int(self.peer_sent - ch.received) if self.peer_sent is not None
                    else int(gaps),
                    "reordered": int(ch.reordered), "duplicates": int(ch.duplicates),
-                   "malformed": int(ch.malformed + self.link.dropped["malformed"]),
+                   "malformed": int(ch.malformed + dropped["malformed"]),
                    "network_latency_mean": stat(lat, np.mean),
                    "network_latency_p99": stat(lat, lambda v: np.percentile(v, 99)),
                    "network_latency_max": stat(lat, np.max)}
@@ -605,7 +605,7 @@ class Station:
                 "clock": self.sync.as_dict() if self.sync else None,
                 "warm_up_time": self.warm_up_time, "sync_time": self.sync_time,
                 "scheduling": self.scheduling,
-                "dropped": self.link.dropped,
+                "dropped": dropped,
                 "watchdog": self.watchdog, "watchdog_trips": int(self.trips),
                 "tripped_samples": int(self.tripped_samples),
                 **({} if self.hand is None else {"hand": {
