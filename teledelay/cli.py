@@ -298,7 +298,7 @@ def _stop_with_parent():
 def _cmd_station(args):
     from .keys import ScenarioError
     from .live import STATION_FILES
-    from .live.station import StopFlag
+    from .live.guard import Interrupted, StopFlag
     from .live.wire import parse_address
     from .scenario import load_scenario, scenario_label
 
@@ -363,7 +363,8 @@ def _cmd_station(args):
         f"station-{args.side}-{scenario_label(scenario)}-{scenario['controller']['name']}-"
         f"{_timestamp()}"), STATION_FILES + (("operator.csv",) if args.hand_fd is not None
                                               else ()))
-    from .live import Station
+    from .live import EXIT_INTERRUPTED, Station
+    from .live.station import timing_line
 
     try:
         station = Station(args.side, scenario, listen, peer, watchdog=watchdog,
@@ -378,6 +379,10 @@ def _cmd_station(args):
         if device is None:
             raise
         raise ScenarioError(f"--device: {exc}") from None
+    except Interrupted as exc:  # the device was being opened: nothing ran, nothing written
+        print(f"teledelay station {args.side}: {exc} while the device was opened; nothing "
+              "ran", file=sys.stderr)
+        return EXIT_INTERRUPTED
     from .live.pairing import PairingError
 
     try:
@@ -388,16 +393,27 @@ def _cmd_station(args):
     except BaseException:
         station.write(out)
         raise
-    # whatever the ending, what was recorded is kept
+    # whatever the ending, what was recorded is kept (with how far it is from run)
+    if station.k:
+        station.vs_simulation()
     station.write(out)
     loop = station.loop_figures()
     timing = loop[args.side]
     rx = loop["receive"]
-    sync = ("clocks aligned" if station.sync.synced
+    sync = ("never ran" if station.sync is None else "clocks aligned" if station.sync.synced
             else "no peer answered the clock exchange, ran on its own clock")
-    print(f"station {args.side}: {timing['samples']} samples, {timing['deadline_misses']} "
-          f"deadline misses, sent {loop['send']['sent']}, received {rx['received']}, "
-          f"watchdog trips {loop['watchdog_trips']}; {sync}")
+    print(f"station {args.side}: {timing_line(timing)}; sent {loop['send']['sent']}, "
+          f"received {rx['received']}, watchdog trips {loop['watchdog_trips']}; {sync}")
+    vs = loop.get("vs_simulation")
+    if vs:
+        names = [k for k in vs if k.startswith("rms_")]
+        print(f"station {args.side}: vs simulation "
+              + ", ".join(f"{k} {vs[k]:.3g} {'N' if k.startswith('rms_f') else 'm'}"
+                       for k in names))
+    if not timing["realtime"]:
+        print(f"station {args.side}: not a real-time run: a sample started "
+              f"{timing['start_lateness_max'] * 1e3:.3f} ms late (more than a period) and "
+              f"{100.0 * timing['late_share']:.1f} % missed their deadline", flush=True)
     if station.message:
         print(f"teledelay station {args.side}: {station.message}", file=sys.stderr)
     print(f"wrote {out}/ ({', '.join(STATION_FILES)})")

@@ -29,11 +29,13 @@ Who computes the gravity torque of the safe state
     devices apply the torque given, which keeps the live numbers those of ``run``.
 """
 
+import numpy as np
+
 from .base import Device, DeviceLimits, DeviceState
 from .simulated import SimulatedArm
 
 __all__ = ["Device", "DeviceState", "DeviceLimits", "SimulatedArm", "make_device",
-           "device_factory"]
+           "device_factory", "open_device", "checked_limits"]
 
 
 def make_device(loop, side):
@@ -101,4 +103,37 @@ def open_device(device, loop, side):
         raise ValueError(f"the device has {device.n_joints} joints and task dimension "
                          f"{device.task_dim}; the scenario's {side} arm {arm.n} and "
                          f"{loop.setup.l}")
+    checked_limits(device, side)
     return device
+
+
+def checked_limits(device, side):
+    """The limits ``device`` declares, checked: a :class:`DeviceLimits` of float64 values.
+
+    ``max_torque`` must be ``n_joints`` numbers, ``max_force`` and ``max_speed`` one
+    number each, every one of them positive (``inf``: no limit declared). A NaN, a
+    negative or zero limit, a wrong shape or something that is not a number raises
+    ValueError naming the device and the field, before anything moves (a NaN limit had
+    made the safe state command NaN, a negative one -1 N m on every joint).
+    """
+    name = f"the {side} device ({type(device).__qualname__})"
+    limits = getattr(device, "limits", None)
+    if not isinstance(limits, DeviceLimits):
+        raise ValueError(f"{name}: limits is {type(limits).__name__}, not a "
+                         "teledelay.devices.DeviceLimits")
+    shapes = {"max_torque": (int(device.n_joints),), "max_force": (), "max_speed": ()}
+    checked = {}
+    for field, shape in shapes.items():
+        value = getattr(limits, field)
+        try:
+            a = np.array(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            a = None
+        if a is None or a.shape != shape:
+            want = f"{shape[0]} numbers (one per joint)" if shape else "one number"
+            raise ValueError(f"{name}: limits.{field} = {value!r}: expected {want}")
+        if not np.all(a > 0):  # NaN fails too
+            raise ValueError(f"{name}: limits.{field} = {value!r}: every limit must be "
+                             "positive (inf: no limit)")
+        checked[field] = a if shape else float(a)
+    return DeviceLimits(**checked)

@@ -11,7 +11,7 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-__all__ = ["Device", "DeviceState", "DeviceLimits"]
+__all__ = ["Device", "DeviceState", "DeviceLimits", "DeviceFault", "check_reading"]
 
 
 class DeviceState(NamedTuple):
@@ -120,3 +120,31 @@ class Device(ABC):
 
     def close(self) -> None:
         """Release the device (a real one: leave it in its safe state and disconnect)."""
+
+
+class DeviceFault(Exception):
+    """A device broke its side of the interface: a call raised, or :meth:`Device.read`
+    gave something that is not a :class:`DeviceState` of the declared shapes. The
+    message names the device's side, the call and what was wrong."""
+
+
+_READING = ("q", "qd", "x", "xd", "force")
+
+
+def _shape(value):
+    return getattr(value, "shape", type(value).__name__)
+
+
+def check_reading(state, n_joints, task_dim, who="the device"):
+    """Refuse (:class:`DeviceFault`, its message starting with ``who``) a reading that is
+    not a :class:`DeviceState` of ``n_joints`` joint values and ``task_dim`` task values
+    (``qdd``: None or ``n_joints``); the values themselves are checked where they are
+    used."""
+    if not isinstance(state, DeviceState):
+        raise DeviceFault(f"{who}'s read returned {type(state).__name__}, not a "
+                          "teledelay.devices.DeviceState")
+    for name in _READING + (("qdd",) if state.qdd is not None else ()):
+        want = (task_dim,) if name in ("x", "xd", "force") else (n_joints,)
+        if _shape(getattr(state, name)) != want:
+            raise DeviceFault(f"{who}'s read: {name} of shape {_shape(getattr(state, name))}"
+                              f", expected {want}")

@@ -29,7 +29,7 @@ import warnings
 
 import numpy as np
 
-from .station import EXIT_INTERRUPTED, STATION_FILES
+from .station import EXIT_INTERRUPTED, STATION_FILES, rms_distance, timing_line
 
 __all__ = ["LIVE_FILES", "run_live", "free_ports", "merge_traces", "station_command",
            "station_env", "finish_live", "read_station_csv", "RunKey", "STOP_WITH_PARENT"]
@@ -270,12 +270,7 @@ def finish_live(scenario, out, codes, stream, replay=None):
     n = min(trace["t"].size, sim.trace["t"].size)
 
     def rms(*columns):
-        """RMS over the samples of the distance between live and simulated, over these
-        columns (one: a coordinate; the task's axes: a vector)."""
-        if n == 0:
-            return None
-        sq = sum((trace[c][:n] - sim.trace[c][:n]) ** 2 for c in columns)
-        return float(np.sqrt(np.mean(sq)))
+        return rms_distance(trace, sim.trace, columns)
 
     axes = "xyz" if "zs" in trace else "xy"
 
@@ -335,11 +330,18 @@ def _ms(v):
 
 
 def _summary(report, stream):
+    late = []
     for side in ("master", "slave"):
         t = report[side]
-        stream.write(f"{side:<8} {t['samples']} samples, period mean {_ms(t['period_mean'])}, "
-                     f"p99 {_ms(t['period_p99'])}, max {_ms(t['period_max'])}, "
-                     f"{t['deadline_misses']} deadline misses\n")
+        stream.write(f"{side:<8} {timing_line(t)}\n")
+        if not t.get("realtime", True):
+            late.append(f"the {side} started a sample "
+                        f"{_ms(t['start_lateness_max'])} late and missed "
+                        f"{100.0 * (t['late_share'] or 0.0):.1f} % of its deadlines")
+    if late:
+        stream.write("not a real-time run: " + "; ".join(late) + " (samples run back to "
+                     "back to catch up; a real device cannot be caught up: see "
+                     "vs simulation)\n")
     for d in ("forward", "backward"):
         x = report[d]
         stream.write(f"{d:<8} sent {x['sent']}, received {x['received']}, lost {x['lost']}, "

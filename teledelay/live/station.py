@@ -56,13 +56,13 @@ import json
 import math
 import os
 import pathlib
-import signal
-
 import numpy as np
 
 from ..schedule import STATUS, is_stable
 from ..recording import write_rows
+from ..devices.base import DeviceFault, check_reading
 from .channel import EmulatedChannel
+from .guard import Deadline, Interrupted, Late, StopFlag, waiting
 from .clock import master_sync, now, request_slice, slave_sync, wait_until
 from .hand import HandInput, LiveHand
 from .monitor import Monitor
@@ -72,13 +72,14 @@ from .pairing import announcement
 from .wire import BYE, DATA, Endpoint
 
 __all__ = ["Station", "STATION_FILES", "EXIT_FAULT", "EXIT_INTERRUPTED", "DEFAULT_WATCHDOG",
-           "side_columns"]
+           "DEFAULT_MAX_LATENESS", "side_columns", "rms_distance", "timing_line"]
 
 STATION_FILES = ("trace.csv", "metrics.json", "scenario.toml", "loop.json")
 EXIT_FAULT = 1
 EXIT_INTERRUPTED = 130
 DEFAULT_WATCHDOG = 0.1  # s beyond the expected delay (the default of live.watchdog)
-COMPLETED, NON_FINITE, SPEED, FORCE, TORQUE, INTERRUPTED = STATUS  # one vocabulary
+DEFAULT_MAX_LATENESS = 0.1  # s behind real time (the default of live.max_lateness)
+COMPLETED, NON_FINITE, SPEED, FORCE, TORQUE, INTERRUPTED, DEVICE_FAULT, OVERRUN = STATUS
 
 # the trace groups each side records, in the order of the run's trace
 _GROUPS = {"master": ("t", "xm", "fh", "fm", "vm", "qm"),
@@ -94,25 +95,27 @@ def side_columns(trace_layout, side):
     return {g: list(cols[trace_layout.group(g)]) for g in _GROUPS[side]}
 
 
-class StopFlag:
-    """A flag set by SIGINT / SIGTERM, checked once per sample."""
+def rms_distance(trace, other, columns):
+    """RMS over the samples both hold of the distance between two traces over
+    ``columns`` (one: a coordinate; a task's axes: a vector); None with no sample."""
+    n = min(trace["t"].size, other["t"].size)
+    if n == 0:
+        return None
+    sq = sum((trace[c][:n] - other[c][:n]) ** 2 for c in columns)
+    return float(np.sqrt(np.mean(sq)))
 
-    def __init__(self):
-        self.signal = None
 
-    def __call__(self, signum, frame):
-        self.signal = signum
+def timing_line(t):
+    """A station's timing (its part of ``loop.json``) in one line: the period's p50 and
+    p99, the worst lateness of a release, the deadline misses and their share."""
+    def ms(v):
+        return "n/a" if v is None else f"{v * 1e3:.3f} ms"
 
-    def __bool__(self):
-        return self.signal is not None
-
-    def install(self):
-        for s in (signal.SIGINT, signal.SIGTERM):
-            try:
-                signal.signal(s, self)
-            except ValueError:  # not the main thread: the caller handles signals
-                pass
-        return self
+    share = t.get("late_share")
+    return (f"{t['samples']} samples, period p50 {ms(t.get('period_p50'))}, p99 "
+            f"{ms(t.get('period_p99'))}, max {ms(t.get('period_max'))}; worst lateness "
+            f"{ms(t.get('start_lateness_max'))}, {t['deadline_misses']} deadline misses"
+            + ("" if share is None else f" ({100.0 * share:.2f} %)"))
 
 
 class Station:
@@ -149,8 +152,8 @@ class Station:
     def __init__(self, side, scenario, listen, peer, watchdog=DEFAULT_WATCHDOG,
                  sync_timeout=10.0, spin=3e-4, fault_at=None, stop=None, lead=0.3,
                  announce=None, realtime=False, device=None, hand_fd=None, monitor_fd=None,
-                 key=NO_KEY):
-        from ..devices import open_device
+                 key=NO_KEY, max_lateness=None):
+        from ..devices import checked_limits, open_device
         from ..simulation import build_loop
 
         if side not in ("master", "slave"):
@@ -166,6 +169,12 @@ class Station:
         self._announce = announce
         self.realtime = bool(realtime)
         self.linger = 2.0  # s: the longest wait for the peer's last packets after the run
+        live = scenario.get("live") or {}
+        self.max_lateness = float(max_lateness if max_lateness is not None else
+                                  live.get("max_lateness") or DEFAULT_MAX_LATENESS)
+        self._deadline = Deadline()  # not installed until run()
+        self._unsafe = None  # what kept the safe state from the device, if anything
+        self._vs = None  # vs_simulation(), once computed
         self.scheduling = "default"
         # bound first: an address that cannot be had is bad input, before anything runs
         self.endpoint = Endpoint(listen, peer)
@@ -193,7 +202,18 @@ class Station:
         self.announcement = announcement(side, scenario, self.half, loop.setup.dt)
         self.arm = loop.setup.master if side == "master" else loop.setup.slave
         self.envelope = loop.envelope
-        self.device = open_device(device, loop, side)
+        try:
+            with waiting(stop):  # a factory that blocks: a signal ends it
+                self.device = open_device(device, loop, side)
+        except (ValueError, Interrupted):
+            self.endpoint.close()
+            raise
+        try:
+            self.limits = checked_limits(self.device, side)  # once, before anything moves
+        except ValueError:
+            self.endpoint.close()
+            self.device.close()
+            raise
         self.nj = self.arm.n
         # gravity hold: the controller's own arm model, the half's current parameters
         from ..controllers.local import make_kinematics
@@ -249,7 +269,7 @@ class Station:
                                    self.zero_force, self.hold)
         if not np.all(np.isfinite(self.hold)):
             self.hold[:] = 0.0
-        lim = self.device.limits.max_torque  # never beyond what the device declares
+        lim = self.limits.max_torque  # never beyond what the device declares
         np.clip(self.hold, -lim, lim, out=self.hold)
         return self.hold
 
@@ -296,62 +316,131 @@ class Station:
         """Load (or compile) every kernel the loop calls, before the clocks are aligned."""
         from ..controllers.base import Measurements
 
-        self.device.prepare()
-        state = self.device.read(0.0)
-        q, qd = state.q, state.qd
+        self._device("prepare", self.device.prepare)
+        state = self._device("read", self.device.read, 0.0)
+        check_reading(state, self.nj, len(self.zero_force), f"the {self.side} device")
+        q, qd = np.asarray(state.q, dtype=np.float64), np.asarray(state.qd, dtype=np.float64)
         self._gravity(q.copy(), qd.copy())
         spare = copy.deepcopy(self.half)
         spare.step(Measurements(q.copy(), qd.copy(), np.zeros(self.nj), self.zero_force,
                                 self.channel.rest, -1))
 
+    def _device(self, call, fn, *args):
+        """``fn(*args)``, a call of the device: whatever it raises is a :class:`DeviceFault`
+        naming the call."""
+        try:
+            return fn(*args)
+        except DeviceFault:
+            raise
+        except Exception as exc:  # the device's own error, said in one line
+            raise DeviceFault(f"the {self.side} device's {call} raised "
+                              f"{type(exc).__name__}: {exc}") from None
+
     # ------------------------------------------------------------------ the loop
 
     def run(self):
-        """Align the clocks, run every sample in real time; returns the exit status."""
+        """Align the clocks, run every sample in real time; returns the exit status.
+
+        Whatever happens, what was recorded stays in the station (:meth:`write`), the
+        device is left in its safe state and closed, and the status and message say
+        what ended the run (a device's error is a ``"device fault"``, exit 1)."""
         stop = self._stop if self._stop is not None else StopFlag().install()
+        flag = stop if isinstance(stop, StopFlag) else StopFlag()  # never installed
+        deadline = self._deadline = Deadline()
+        restore = None
         began = now()
-        self._warm_up()
-        self.warm_up_time = now() - began
-        ep = self.endpoint
-        while ep.receive() is not None:  # what came before this station was ready
-            pass
-        if self.side == "master":
-            self.sync = master_sync(self.link, self.announcement, self.sync_timeout,
-                                    self.lead, self._on_sync_data, stop)
-        else:
-            self.sync = slave_sync(self.link, self.announcement, self.sync_timeout,
-                                   on_data=self._on_sync_data, stop=stop)
-        self.sync_time = now() - began - self.warm_up_time
-        restore = self._enter_realtime() if self.realtime else None
-        if restore is None:
-            try:
-                self.scheduling = request_slice()
-            except OSError as exc:
-                self.scheduling = f"{self.scheduling} (no short slice: {exc})"
         try:
-            return self._loop(ep, stop)
-        finally:
-            self._park()
-            if restore is not None:
+            with flag.waiting():
+                self._warm_up()
+            self.warm_up_time = now() - began
+            ep = self.endpoint
+            while ep.receive() is not None:  # what came before this station was ready
+                pass
+            with flag.waiting():
+                if self.side == "master":
+                    self.sync = master_sync(self.link, self.announcement, self.sync_timeout,
+                                            self.lead, self._on_sync_data, stop)
+                else:
+                    self.sync = slave_sync(self.link, self.announcement, self.sync_timeout,
+                                           on_data=self._on_sync_data, stop=stop)
+            self.sync_time = now() - began - self.warm_up_time
+            restore = self._enter_realtime() if self.realtime else None
+            if restore is None:
                 try:
-                    os.sched_setscheduler(0, restore[0], os.sched_param(restore[1]))
-                except OSError:
-                    pass
+                    self.scheduling = request_slice()
+                except OSError as exc:
+                    self.scheduling = f"{self.scheduling} (no short slice: {exc})"
+            deadline.install()
+            self._loop(ep, stop, flag, deadline)
+        except Interrupted as exc:
+            self.status, self.message = INTERRUPTED, (
+                f"{exc} while " + ("the device prepared" if self.warm_up_time is None else
+                                   "the clocks were aligned" if self.sync is None else
+                                   "it waited") + "; nothing ran after it")
+        except DeviceFault as exc:
+            self.status, self.message = DEVICE_FAULT, f"{exc}; stopped before sample 0"
+        finally:
+            try:
+                self._park(deadline)
+            finally:
+                deadline.uninstall()
+                if restore is not None:
+                    try:
+                        os.sched_setscheduler(0, restore[0], os.sched_param(restore[1]))
+                    except OSError:
+                        pass
+        return self.exit_status
+
+    @property
+    def exit_status(self):
+        """0 for a run that ended (completed, or stopped unstable as ``run`` stops), 1 for
+        a fault (non-finite values, the device, fallen behind real time), 130 for a
+        signal."""
+        if self.status in (NON_FINITE, DEVICE_FAULT, OVERRUN):
+            return EXIT_FAULT
+        return EXIT_INTERRUPTED if self.status == INTERRUPTED else 0
 
     def close(self):
         """Let the socket go (a station that will not run: refused at pairing)."""
         self.endpoint.close()
         self.device.close()
 
-    def _park(self):
-        """Leave the device in its safe state (gravity held at the last reading) and
-        close it."""
-        dev = self.device
+    def _safe(self, q, qd, deadline):
+        """``device.hold`` of the gravity torque at ``(q, qd)``, within ``max_lateness``;
+        None, or what kept it from the device (said in the message)."""
+        deadline.arm(self.max_lateness)
         try:
-            if self.last_q is not None:
-                dev.hold(self._gravity(self.last_q, self.last_qd))
+            self.device.hold(self._gravity(q, qd))
+        except Late:
+            return f"hold did not return within {self.max_lateness:g} s"
+        except Exception as exc:
+            return f"hold raised {type(exc).__name__}: {exc}"
         finally:
-            dev.close()
+            deadline.disarm()
+        return None
+
+    def _park(self, deadline):
+        """Leave the device in its safe state (gravity held at the last reading) and
+        close it, each within ``max_lateness``; a failure of either is a device fault."""
+        failed = []
+        if self.last_q is not None and self._unsafe is None:  # not again if it failed
+            failed.append(self._safe(self.last_q, self.last_qd, deadline))
+        deadline.arm(self.max_lateness)
+        try:
+            self.device.close()
+        except Late:
+            failed.append(f"close did not return within {self.max_lateness:g} s")
+        except Exception as exc:
+            failed.append(f"close raised {type(exc).__name__}: {exc}")
+        finally:
+            deadline.disarm()
+        failed = [f for f in failed if f]
+        if failed:
+            said = f"the {self.side} device's " + " and ".join(failed)
+            if self.status == COMPLETED:
+                self.status, self.message = DEVICE_FAULT, said
+            else:
+                self.message = f"{self.message}; {said}"
 
     def _enter_realtime(self):
         """``SCHED_FIFO`` for this process if allowed; the policy to restore, or None."""
@@ -365,7 +454,7 @@ class Station:
         self.scheduling = f"SCHED_FIFO {priority}"
         return before
 
-    def _loop(self, ep, stop):
+    def _loop(self, ep, stop, flag, deadline):
         from ..controllers.base import Measurements
 
         self.offset = self.sync.offset  # this clock + offset = the common time base
@@ -390,7 +479,7 @@ class Station:
 
         dev, dt, nj = self.device, self.dt, self.nj
         master = self.side == "master"
-        plant = DevicePlant(dev, dt)
+        plant = DevicePlant(dev, dt, f"the {self.side} device")
         meas = make_meas(nj, len(self.zero_force))
         x_now, xd_now = np.zeros(len(self.zero_force)), np.zeros(len(self.zero_force))
         tau = np.zeros(nj)
@@ -403,113 +492,162 @@ class Station:
         nsig = len(self.signals)
         c_sig, c_rx, c_wd = col, col + nsig, col + nsig + 1
         # the envelope: the scenario's and the device's declared limits, the smaller
-        lim = dev.limits
+        lim = self.limits
         max_speed = min(self.envelope.max_speed, float(lim.max_speed))
         max_force = min(self.envelope.max_force, float(lim.max_force))
-        max_torque = np.asarray(lim.max_torque, dtype=np.float64)
+        max_torque = lim.max_torque
+        bound = self.max_lateness
         tripped = False
-        for k in range(self.n):
-            if stop:
-                self.status = INTERRUPTED
-                self.message = f"interrupted by signal {int(stop.signal)}"
-                break
-            wait_until(start + k * dt, self.spin)
-            t0 = now()
-            self.starts[k] = t0
-            mark = self.marks[k]
-            for _ in range(MAX_PER_SAMPLE):  # bounded: a flood waits in the kernel
-                got = self.link.receive()
-                if got is None:
+        calling = None  # the device call in progress (a wait: "wait")
+        k = 0
+        try:
+            for k in range(self.n):
+                if stop:
+                    self.status = INTERRUPTED
+                    self.message = f"interrupted by signal {int(stop.signal)}"
                     break
-                if got:
-                    self._on_packet(*got)
-            t = k * dt
-            if self.hand_input is not None:  # the person's newest position, from t_k on
-                x_h = self.hand_input.poll()
-                if x_h is not None:
-                    self.hand.apply(k, t, x_h)
-            mark[0] = now()
-            # 1. sensors at t_k: the device as the schedule's plant (its accelerometer,
-            # or a backward difference of qd where it has none)
-            plant_sense(plant, t, meas, x_now, xd_now)
-            q, qd, qdd, force = meas.q.copy(), meas.qd.copy(), meas.qdd, meas.force
-            self.last_q, self.last_qd = q, qd
-            if self.fault_at is not None and k == self.fault_at:
-                force[0] = math.nan
-            mark[1] = now()
-            # 2. what the emulated channel releases, and the watchdog
-            rx, stamp, scheduled = self.channel.receive(k)
-            lag = (scheduled - stamp) * dt if scheduled >= 0 else 0.0
-            now_tripped = lag > self.watchdog
-            if now_tripped and not tripped:
-                self.trips += 1
-            tripped = now_tripped
-            mark[2] = now()
-            # 3. the half
-            row = self.rows[k]
-            try:
-                cmd = self.half.step(Measurements(q, qd, qdd, force, rx, stamp))
-                bad = [name for name, v in (("tau", cmd.tau), ("force", cmd.force),
-                                            ("packet", cmd.packet)) if not np.all(np.isfinite(v))]
-                if bad:
-                    raise ValueError(f"command {bad[0]}: non-finite value")
-            except ValueError as exc:
-                dev.hold(self._gravity(q, qd))
-                self._record(row, t, x_now, xd_now, force, None, g, off, q, c_sig, nsig, None,
-                             c_rx, stamp, c_wd, 1.0, master)
+                calling, flag.wait_depth = "wait", 1
+                wait_until(start + k * dt, self.spin)
+                calling, flag.wait_depth = None, 0
+                t0 = now()
+                self.starts[k] = t0
+                late = t0 - (start + k * dt)
+                if late > bound:
+                    self.status = OVERRUN
+                    self.message = (f"the {self.side} fell {late:.3f} s behind real time at "
+                                    f"sample {k} (t = {k * dt:.3f} s; live.max_lateness "
+                                    f"{bound:g} s): not a real-time run; safe state (zero "
+                                    "force, gravity held), stopped")
+                    self._hold_after(k)
+                    break
+                deadline.arm(start + (k + 1) * dt + bound - t0)
+                mark = self.marks[k]
+                for _ in range(MAX_PER_SAMPLE):  # bounded: a flood waits in the kernel
+                    got = self.link.receive()
+                    if got is None:
+                        break
+                    if got:
+                        self._on_packet(*got)
+                t = k * dt
+                if self.hand_input is not None:  # the person's newest position, from t_k on
+                    x_h = self.hand_input.poll()
+                    if x_h is not None:
+                        self.hand.apply(k, t, x_h)
+                mark[0] = now()
+                # 1. sensors at t_k: the device as the schedule's plant (its accelerometer,
+                # or a backward difference of qd where it has none)
+                calling, flag.wait_depth = "read", 1
+                plant_sense(plant, t, meas, x_now, xd_now)
+                calling, flag.wait_depth = None, 0
+                q, qd, qdd, force = meas.q.copy(), meas.qd.copy(), meas.qdd, meas.force
+                self.last_q, self.last_qd = q, qd
+                if self.fault_at is not None and k == self.fault_at:
+                    force[0] = math.nan
+                mark[1] = now()
+                # 2. what the emulated channel releases, and the watchdog
+                rx, stamp, scheduled = self.channel.receive(k)
+                lag = (scheduled - stamp) * dt if scheduled >= 0 else 0.0
+                now_tripped = lag > self.watchdog
+                if now_tripped and not tripped:
+                    self.trips += 1
+                tripped = now_tripped
+                mark[2] = now()
+                # 3. the half
+                row = self.rows[k]
+                try:
+                    for name, v in (("x", x_now), ("xd", xd_now)):  # the device's own
+                        if not all(map(math.isfinite, v.tolist())):
+                            raise ValueError(f"{name}: non-finite value read from the "
+                                             "device")
+                    cmd = self.half.step(Measurements(q, qd, qdd, force, rx, stamp))
+                    bad = [name for name, v in (("tau", cmd.tau), ("force", cmd.force),
+                                                ("packet", cmd.packet))
+                           if not np.all(np.isfinite(v))]
+                    if bad:
+                        raise ValueError(f"command {bad[0]}: non-finite value")
+                except ValueError as exc:
+                    self._record(row, t, x_now, xd_now, force, None, g, off, q, c_sig, nsig,
+                                 None, c_rx, stamp, c_wd, 1.0, master)
+                    self._watched(k, row)
+                    self.k = k + 1
+                    self.ends[k] = now()
+                    self.status = NON_FINITE
+                    self.message = (f"non-finite measurement or command at sample {k} "
+                                    f"(t = {t:.3f} s): {exc}; safe state (zero force, gravity "
+                                    "held), stopped")
+                    self._hold_after(k)
+                    break
+                mark[3] = now()
+                if tripped:
+                    self.tripped_samples += 1
+                    tau[:] = self._gravity(q, qd)
+                    self.half.torque_applied(tau)  # its local law adapts on what was applied
+                    f_out = None
+                else:
+                    tau[:] = cmd.tau
+                    f_out = cmd.force
+                self.link.send(DATA, k, now() + self.offset, cmd.packet)
+                self.sent += 1
+                mark[4] = now()
+                self._record(row, t, x_now, xd_now, force, f_out, g, off, q, c_sig, nsig,
+                             cmd.signals, c_rx, stamp, c_wd, 1.0 if tripped else 0.0, master)
                 self._watched(k, row)
                 self.k = k + 1
-                self.ends[k] = now()
-                self.status = NON_FINITE
-                self.message = (f"non-finite measurement or command at sample {k} "
-                                f"(t = {t:.3f} s): {exc}; safe state (zero force, gravity "
-                                "held), stopped")
-                break
-            mark[3] = now()
-            if tripped:
-                self.tripped_samples += 1
-                tau[:] = self._gravity(q, qd)
-                self.half.torque_applied(tau)  # its local law adapts on what was applied
-                f_out = None
-            else:
-                tau[:] = cmd.tau
-                f_out = cmd.force
-            self.link.send(DATA, k, now() + self.offset, cmd.packet)
-            self.sent += 1
-            mark[4] = now()
-            self._record(row, t, x_now, xd_now, force, f_out, g, off, q, c_sig, nsig,
-                         cmd.signals, c_rx, stamp, c_wd, 1.0 if tripped else 0.0, master)
-            self._watched(k, row)
-            self.k = k + 1
-            mark[5] = now()
-            # the envelope and the device's limits, on the sample just recorded, before
-            # the torque reaches the device
-            ended = None
-            if not (math.sqrt(float(xd_now @ xd_now)) <= max_speed):
-                ended = SPEED
-            elif not all(np.all(np.abs(row[off[name]:off[name] + width[name]]) <= max_force)
-                         for name in _FORCE_GROUPS[self.side]):
-                ended = FORCE
-            elif not np.all(np.abs(tau) <= max_torque):
-                ended = TORQUE
-            if ended is not None:
-                dev.hold(self._gravity(q, qd))
-                self.ends[k] = now()
-                self.status = ended
-                self.message = (f"the {self.side} left the envelope at t = {t:.3f} s ({ended}"
-                                + ("" if ended == TORQUE else
-                                   ", or beyond the device's declared limits")
-                                + "); safe state (zero force, gravity held), stopped")
-                break
-            mark[6] = now()
-            # the torque over the period (a tripped watchdog: the safe state), then the
-            # period itself
-            if tripped:
-                dev.hold(tau)
-            else:
-                dev.command(tau)
-            dev.advance(dt)
-            self.ends[k] = mark[7] = now()
+                mark[5] = now()
+                # the envelope and the device's limits, on the sample just recorded, before
+                # the torque reaches the device
+                ended = None
+                if not (math.sqrt(float(xd_now @ xd_now)) <= max_speed):
+                    ended = SPEED
+                elif not all(np.all(np.abs(row[off[name]:off[name] + width[name]]) <= max_force)
+                             for name in _FORCE_GROUPS[self.side]):
+                    ended = FORCE
+                elif not np.all(np.abs(tau) <= max_torque):
+                    ended = TORQUE
+                if ended is not None:
+                    self.ends[k] = now()
+                    self.status = ended
+                    self.message = (f"the {self.side} left the envelope at t = {t:.3f} s "
+                                    f"({ended}" + ("" if ended == TORQUE else
+                                                   ", or beyond the device's declared limits")
+                                    + "); safe state (zero force, gravity held), stopped")
+                    self._hold_after(k)
+                    break
+                mark[6] = now()
+                # the torque over the period (a tripped watchdog: the safe state), then the
+                # period itself
+                calling, flag.wait_depth = ("hold" if tripped else "command"), 1
+                if tripped:
+                    dev.hold(tau)
+                else:
+                    dev.command(tau)
+                calling = "advance"
+                dev.advance(dt)
+                calling, flag.wait_depth = None, 0
+                self.ends[k] = mark[7] = now()
+        except Late:
+            flag.wait_depth = 0
+            self._stopped_at(k, DEVICE_FAULT if calling not in (None, "wait") else OVERRUN,
+                             (f"the {self.side} device's {calling} did not return within "
+                              f"{bound:g} s of the sample's deadline (live.max_lateness)")
+                             if calling not in (None, "wait") else
+                             (f"the {self.side} was {bound:g} s past the deadline of sample "
+                              f"{k} (live.max_lateness): not a real-time run"))
+        except Interrupted as exc:
+            flag.wait_depth = 0
+            self._stopped_at(k, INTERRUPTED, f"{exc}" + (
+                f" during the device's {calling}" if calling not in (None, "wait") else ""))
+        except DeviceFault as exc:
+            flag.wait_depth = 0
+            self._stopped_at(k, DEVICE_FAULT, str(exc))
+        except Exception as exc:
+            flag.wait_depth = 0
+            if calling in (None, "wait"):
+                raise  # the station's own error: a bug, with its traceback
+            self._stopped_at(k, DEVICE_FAULT, f"the {self.side} device's {calling} raised "
+                             f"{type(exc).__name__}: {exc}")
+        finally:
+            deadline.disarm()
         if self.monitor is not None:
             self.monitor.end(self.status, self.message)
         for _ in range(3):  # a datagram may be lost: said three times
@@ -525,7 +663,25 @@ class Station:
                     self._on_packet(*got)
         ep.kernel_drops()  # read while the socket is open: the count is kept
         ep.close()
-        return {NON_FINITE: EXIT_FAULT, INTERRUPTED: EXIT_INTERRUPTED}.get(self.status, 0)
+
+    def _hold_after(self, k):
+        """Sample ``k`` ended the run (the status and message are set): the safe state
+        now, at the last reading, within ``max_lateness``; what kept it from the device,
+        if anything, is added to the message."""
+        if self.ends[k] == 0.0:
+            self.ends[k] = now()
+        if self.last_q is not None:
+            failed = self._safe(self.last_q, self.last_qd, self._deadline)
+            if failed:
+                self._unsafe = f"the {self.side} device's {failed}"
+                self.message = f"{self.message}; {self._unsafe}"
+
+    def _stopped_at(self, k, status, said):
+        """Sample ``k`` was cut short by ``said``: ``status``, the safe state."""
+        self.status = status
+        self.message = (f"{said} at sample {k} (t = {k * self.dt:.3f} s); safe state (zero "
+                        "force, gravity held), stopped")
+        self._hold_after(k)
 
     def _watched(self, k, row):
         """Sample ``k`` to the monitor, if one watches."""
@@ -560,16 +716,24 @@ class Station:
         def stat(v, f):
             return float(f(v)) if v.size else None
 
+        lateness = starts - (self.start + np.arange(n) * self.dt)
+        misses = int(np.count_nonzero(ends > deadlines))
+
         timing = {"samples": int(n),
                   "period_mean": stat(periods, np.mean),
                   "period_p50": stat(periods, lambda v: np.percentile(v, 50)),
                   "period_p99": stat(periods, lambda v: np.percentile(v, 99)),
                   "period_max": stat(periods, np.max),
-                  "deadline_misses": int(np.count_nonzero(ends > deadlines)),
+                  "deadline_misses": misses,
                   "compute_mean": stat(ends - starts, np.mean),
                   "compute_p99": stat(ends - starts, lambda v: np.percentile(v, 99)),
-                  "start_lateness_max": stat(starts - (self.start + np.arange(n) * self.dt),
-                                             np.max)}
+                  "start_lateness_max": stat(lateness, np.max),
+                  "start_lateness_p99": stat(lateness, lambda v: np.percentile(v, 99)),
+                  "late_share": float(misses / n) if n else None,
+                  # every sample released within a period of its instant: none was run
+                  # back to back to catch up (a real device cannot be caught up)
+                  "realtime": bool(self.status != OVERRUN and (
+                      not n or float(lateness.max()) <= self.dt))}
         # each phase's duration over the samples that ran every phase
         marks = self.marks[:n]
         full = marks[:, -1] > 0
@@ -608,11 +772,39 @@ class Station:
                 "dropped": dropped,
                 "watchdog": self.watchdog, "watchdog_trips": int(self.trips),
                 "tripped_samples": int(self.tripped_samples),
+                **({} if self._vs is None else {"vs_simulation": self._vs}),
                 **({} if self.hand is None else {"hand": {
                     "received": int(self.hand_input.received),
                     "refused": int(self.hand_input.refused),
                     "rows": int(self.hand.count)}}),
                 **({} if self.monitor is None else {"monitor": self.monitor.figures()})}
+
+    def vs_simulation(self):
+        """How far this side's record is from ``run`` of the same scenario: RMS over the
+        samples recorded of the distance to the simulation's tip position (m) and the
+        force the side is about (N: the master's reflected ``f_m``, the slave's contact
+        ``f_e``), first coordinate and vector (as ``live``'s ``vs_simulation``); None for
+        a master driven by a person's hand (the simulation has the scenario's reference
+        instead). Computed once, and written into ``loop.json`` from then on."""
+        if self.hand is not None or self._vs is not None:
+            return self._vs
+        import warnings
+
+        from ..simulation import simulate
+
+        with warnings.catch_warnings():  # an unstable scenario is so in both
+            warnings.simplefilter("ignore", RuntimeWarning)
+            sim = simulate(self.scenario)
+        mine = self.trace()
+        pos, force = ("xm", "fm") if self.side == "master" else ("xs", "fe")
+        axes = self.groups[pos]
+        forces = self.groups[force]
+        self._vs = {f"rms_{axes[0]}": rms_distance(mine, sim.trace, axes[:1]),
+                    f"rms_{forces[0]}": rms_distance(mine, sim.trace, forces[:1]),
+                    "rms_position": rms_distance(mine, sim.trace, axes),
+                    "rms_force": rms_distance(mine, sim.trace, forces),
+                    "samples": int(min(self.k, sim.trace["t"].size))}
+        return self._vs
 
     def trace(self):
         """``{column: array}`` of what was recorded."""

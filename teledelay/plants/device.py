@@ -11,22 +11,30 @@ compiled kernels the simulator runs.
 
 import numpy as np
 
+from ..devices.base import check_reading
 from .base import register_plant
 
 __all__ = ["DevicePlant"]
 
 
 class DevicePlant:
-    """A device seen as a plant: ``DevicePlant(device, dt)``."""
+    """A device seen as a plant: ``DevicePlant(device, dt, who="the slave device")``.
 
-    def __init__(self, device, dt):
+    Each reading is checked (:func:`~teledelay.devices.base.check_reading`): one that
+    is not a :class:`~teledelay.devices.DeviceState` of the device's shapes raises
+    :class:`~teledelay.devices.base.DeviceFault`, its message starting with ``who``.
+    """
+
+    def __init__(self, device, dt, who="the device"):
         self.device = device
         self.dt = float(dt)
         self.last_qd = None
+        self.who = str(who)
 
 
 def device_sense(p, t, meas, x, xd):
     s = p.device.read(t)
+    check_reading(s, meas.q.shape[0], x.shape[0], p.who)
     meas.q[:] = s.q
     meas.qd[:] = s.qd
     if s.qdd is not None:

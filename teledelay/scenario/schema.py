@@ -178,6 +178,11 @@ SECTIONS = {
             "teledelay station / live: a station whose packets lag the channel's schedule by "
             "more than this commands zero force (gravity held) until they return, s",
             low=0.0, low_open=True, high=100.0),
+        Key("max_lateness", "float", 0.1,
+            "teledelay station / live: a station whose sample starts or ends more than this "
+            "after its deadline (fallen behind real time, or a device call that does not "
+            "return) stops in its safe state: status overrun or device fault, exit 1, s",
+            low=0.0, low_open=True, high=100.0),
     ),
     "metrics": (
         Key("transient", "float", 0.05,
