@@ -314,14 +314,17 @@ def _cmd_station(args):
         raise ScenarioError(str(exc)) from None
     import socket
 
+    families = {}
     for what, (host, port) in (("--listen", listen), ("--peer", peer)):
         try:
-            socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
+            found = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
         except OSError as exc:
             raise ScenarioError(f"{what}: cannot resolve {host!r} "
                                 f"({exc.strerror or exc})") from None
+        families[what] = {info[0] for info in found}
     if listen == peer:
         raise ScenarioError(f"--peer: {args.peer} is this station's own --listen address")
+    _check_peer(args.peer, peer, families)
     from .live.auth import NO_KEY, read_key_file
 
     if args.key is not None:
@@ -375,7 +378,9 @@ def _cmd_station(args):
     except OSError as exc:
         raise ScenarioError(f"--listen: cannot use {args.listen} with --peer {args.peer} "
                             f"({exc.strerror or exc})") from None
-    except ValueError as exc:  # the device the factory made does not fit the scenario
+    except ValueError as exc:  # a broadcast peer, or a device that does not fit
+        if str(exc).startswith("--peer:"):
+            raise ScenarioError(str(exc)) from None
         if device is None:
             raise
         raise ScenarioError(f"--device: {exc}") from None
@@ -384,11 +389,29 @@ def _cmd_station(args):
               "ran", file=sys.stderr)
         return EXIT_INTERRUPTED
     from .live.pairing import PairingError
+    from .result import hold_folder
+
+    existed = out.exists()
+    try:  # one station per folder: a second one is refused before anything runs
+        lock = hold_folder(out, "station")
+    except ScenarioError:
+        station.close()
+        raise
+
+    def let_go():  # a station that ran nothing leaves no folder it made
+        if lock is not None:
+            lock.close()
+        if not existed:
+            try:
+                out.rmdir()
+            except OSError:
+                pass
 
     try:
         code = station.run()
     except PairingError as exc:  # nothing ran: nothing is written
         station.close()
+        let_go()
         raise ScenarioError(f"station {args.side}: {exc}") from None
     except BaseException:
         station.write(out)
@@ -418,6 +441,36 @@ def _cmd_station(args):
         print(f"teledelay station {args.side}: {station.message}", file=sys.stderr)
     print(f"wrote {out}/ ({', '.join(STATION_FILES)})")
     return code
+
+
+def _check_peer(text, peer, families):
+    """Refuse a ``--peer`` no station can be at: port 0, an address of another family
+    than ``--listen``'s, a broadcast or multicast address (one line, before anything
+    runs; a peer that is merely absent is the clock exchange's to find)."""
+    import ipaddress
+    import socket
+
+    from .keys import ScenarioError
+
+    host, port = peer
+    if port == 0:
+        raise ScenarioError(f"--peer: {text}: port 0 is no station's port")
+    listen_v6 = families["--listen"] == {socket.AF_INET6}
+    if not families["--peer"] & families["--listen"]:
+        raise ScenarioError(f"--peer: {text} is an IPv{4 if listen_v6 else 6} address and "
+                            f"--listen an IPv{6 if listen_v6 else 4} one: the socket cannot "
+                            "send to it")
+    try:
+        address = ipaddress.ip_address(host.split("%")[0])
+    except ValueError:  # a name: what it resolves to is checked when connected
+        return
+    if address.is_multicast or (address.version == 4 and (
+            address == ipaddress.IPv4Address("255.255.255.255") or address.is_unspecified)) \
+            or (address.version == 6 and address.is_unspecified):
+        kind = "multicast" if address.is_multicast else (
+            "unspecified" if address.is_unspecified else "broadcast")
+        raise ScenarioError(f"--peer: {text} is {'an' if kind[0] == 'u' else 'a'} {kind} "
+                            "address, not one station's")
 
 
 def _is_loopback(host):

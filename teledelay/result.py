@@ -7,7 +7,7 @@ import tempfile
 
 import numpy as np
 
-__all__ = ["Result", "write_run", "check_output_folder", "RUN_FILES"]
+__all__ = ["Result", "write_run", "check_output_folder", "hold_folder", "RUN_FILES"]
 
 RUN_FILES = ("trace.csv", "metrics.json", "scenario.toml", "plot.png")
 
@@ -69,6 +69,67 @@ def atomic_write(path, writer, mode="w"):
         except OSError:
             pass
         raise
+
+
+def hold_folder(path, who, lockfile=None, where="--out"):
+    """Hold a folder for this process alone (``flock``), or refuse at once.
+
+    ``lockfile`` None: the folder ``path`` itself is locked (created first, with its
+    parents; no file is added to it); else the file ``lockfile``, which keeps this
+    process's id for the refusal to name. Returns what holds the lock (close it to let
+    go; the OS lets go when the process ends, however it ends), or None where there is
+    no ``flock`` (not POSIX). Raises :class:`~teledelay.keys.ScenarioError` naming
+    ``where`` when another process holds it: ``"--out: runs/x is in use by another
+    station"``.
+    """
+    from .keys import ScenarioError
+
+    try:
+        import fcntl
+    except ImportError:
+        return None
+    target = pathlib.Path(path if lockfile is None else lockfile)
+    try:
+        if lockfile is None:
+            target.mkdir(parents=True, exist_ok=True)
+            fd = os.open(target, os.O_RDONLY | os.O_DIRECTORY)
+            fh = None
+        else:
+            fh = open(target, "a+")
+            fd = fh.fileno()
+    except OSError as exc:
+        raise ScenarioError(f"{where}: cannot lock {target} ({exc.strerror})") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        holder = ""
+        if fh is not None:
+            fh.seek(0)
+            holder = f" (pid {fh.read().strip() or 'unknown'})"
+            fh.close()
+        else:
+            os.close(fd)
+        raise ScenarioError(f"{where}: {path} is in use by another {who}{holder}; wait for "
+                            "it to end or use another folder") from None
+    if fh is None:
+        return _FolderLock(fd)
+    fh.seek(0)
+    fh.truncate()
+    fh.write(f"{os.getpid()}\n")
+    fh.flush()
+    return fh
+
+
+class _FolderLock:
+    """The open folder a lock is held on: :meth:`close` lets it go."""
+
+    def __init__(self, fd):
+        self.fd = fd
+
+    def close(self):
+        if self.fd is not None:
+            os.close(self.fd)
+            self.fd = None
 
 
 def check_output_folder(path, files=RUN_FILES, where="--out"):

@@ -43,17 +43,18 @@ __all__ = ["STATUS", "UNSTABLE", "is_stable", "Wires", "Envelope", "make_wires",
 
 STATUS = ("completed", "non-finite state", "end-effector speed beyond simulation.max_speed",
           "force beyond simulation.max_force", "joint torque beyond the device's max_torque",
-          "interrupted", "device fault", "overrun")
+          "interrupted", "device fault", "overrun", "network fault")
 """What ended a run, every loop's one vocabulary (``metrics.json``'s ``status``): by the
 code :func:`run_samples` returns (0: it ran to its end; 1-3: it left the envelope), and
 those only a live station meets (a device's declared torque limit, a signal, a device
 call that raised, gave what it may not or did not return, a station fallen behind real
-time by more than ``live.max_lateness``)."""
+time by more than ``live.max_lateness``, one whose every send failed for longer than
+``live.watchdog``)."""
 
-UNSTABLE = frozenset(STATUS[1:5] + STATUS[6:8])
+UNSTABLE = frozenset(STATUS[1:5] + STATUS[6:9])
 """The statuses of a run not called stable (``"stable": false``): it left its envelope,
-its device failed, or it fell behind real time (what it recorded then says nothing of
-the loop's stability)."""
+its device or its network failed, or it fell behind real time (what it recorded then
+says nothing of the loop's stability)."""
 
 
 def is_stable(status):

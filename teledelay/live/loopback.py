@@ -139,8 +139,12 @@ def run_live(args, scenario, out, watchdog=None, sync_timeout=60.0, stream=None)
     """Run both stations and write the results into ``out``; returns the exit status.
 
     SIGINT and SIGTERM are held for the whole call: they stop the stations, and the
-    merge and the files still happen.
+    merge and the files still happen. ``out`` is held for the whole call too
+    (:func:`teledelay.result.hold_folder`): a second run into it is refused at once.
     """
+    from ..result import hold_folder
+
+    lock = hold_folder(out, "live run")  # one run per folder, refused at once
     stop = {"signal": None}
 
     def on_signal(signum, frame):
@@ -153,11 +157,21 @@ def run_live(args, scenario, out, watchdog=None, sync_timeout=60.0, stream=None)
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
+        if lock is not None:
+            lock.close()
 
 
 def _run_live(args, scenario, out, watchdog, sync_timeout, stream, stop):
     out = pathlib.Path(out)
     stations = out / "stations"
+    # an earlier run's files are not this run's: gone before the stations start, so that
+    # a station that writes nothing is said, never merged from before
+    for name in LIVE_FILES:
+        (out / name).unlink(missing_ok=True)
+    for side in ("master", "slave"):
+        for name in STATION_FILES + ("operator.csv",):
+            (stations / side / name).unlink(missing_ok=True)
+        (stations / f"{side}.log").unlink(missing_ok=True)
     ports = free_ports(2)
     procs = {}
     run_key = RunKey()  # a fresh key for this pair, gone when the run ends

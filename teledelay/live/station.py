@@ -79,7 +79,8 @@ EXIT_FAULT = 1
 EXIT_INTERRUPTED = 130
 DEFAULT_WATCHDOG = 0.1  # s beyond the expected delay (the default of live.watchdog)
 DEFAULT_MAX_LATENESS = 0.1  # s behind real time (the default of live.max_lateness)
-COMPLETED, NON_FINITE, SPEED, FORCE, TORQUE, INTERRUPTED, DEVICE_FAULT, OVERRUN = STATUS
+(COMPLETED, NON_FINITE, SPEED, FORCE, TORQUE, INTERRUPTED, DEVICE_FAULT, OVERRUN,
+ NETWORK_FAULT) = STATUS
 
 # the trace groups each side records, in the order of the run's trace
 _GROUPS = {"master": ("t", "xm", "fh", "fm", "vm", "qm"),
@@ -394,9 +395,9 @@ class Station:
     @property
     def exit_status(self):
         """0 for a run that ended (completed, or stopped unstable as ``run`` stops), 1 for
-        a fault (non-finite values, the device, fallen behind real time), 130 for a
-        signal."""
-        if self.status in (NON_FINITE, DEVICE_FAULT, OVERRUN):
+        a fault (non-finite values, the device, fallen behind real time, a peer that
+        cannot be reached), 130 for a signal."""
+        if self.status in (NON_FINITE, DEVICE_FAULT, OVERRUN, NETWORK_FAULT):
             return EXIT_FAULT
         return EXIT_INTERRUPTED if self.status == INTERRUPTED else 0
 
@@ -498,6 +499,8 @@ class Station:
         max_torque = lim.max_torque
         bound = self.max_lateness
         tripped = False
+        failing = 0  # sends failed in a row
+        give_up = max(10, int(round(self.watchdog / dt)))  # the peer's watchdog's time
         calling = None  # the device call in progress (a wait: "wait")
         k = 0
         try:
@@ -586,8 +589,21 @@ class Station:
                 else:
                     tau[:] = cmd.tau
                     f_out = cmd.force
-                self.link.send(DATA, k, now() + self.offset, cmd.packet)
-                self.sent += 1
+                if self.link.send(DATA, k, now() + self.offset, cmd.packet):
+                    self.sent += 1
+                    failing = 0
+                else:  # counted by the endpoint (send_errors)
+                    failing += 1
+                    if failing > give_up:
+                        self.k = k  # this sample is not recorded: nothing reached the peer
+                        self.status = NETWORK_FAULT
+                        self.message = (f"every send to the peer {self.endpoint.peer_address}"
+                                        f" failed for {failing} samples ({failing * dt:.3f} s,"
+                                        f" more than live.watchdog) until t = {k * dt:.3f} s:"
+                                        " the peer cannot be reached; safe state (zero force, "
+                                        "gravity held), stopped")
+                        self._hold_after(k)
+                        break
                 mark[4] = now()
                 self._record(row, t, x_now, xd_now, force, f_out, g, off, q, c_sig, nsig,
                              cmd.signals, c_rx, stamp, c_wd, 1.0 if tripped else 0.0, master)

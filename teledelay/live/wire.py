@@ -141,10 +141,18 @@ class Endpoint:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
         except OSError:
             pass
-        self.sock.bind(listen)
-        self.sock.setblocking(False)
-        self.peer = peer
-        self.sock.connect(peer)
+        try:
+            self.sock.bind(listen)
+            self.sock.setblocking(False)
+            self.peer = peer
+            try:
+                self.sock.connect(peer)
+            except PermissionError:  # connect(2) refuses a broadcast address: EACCES
+                raise ValueError(f"--peer: {peer[0]} is a broadcast address, not one "
+                                 "station's") from None
+        except BaseException:
+            self.sock.close()
+            raise
         self.peer_address = self.sock.getpeername()[:2]
         self._overflow_last = 0  # the kernel's drop count when last read (the socket closed)
         self.send_errors = 0
@@ -173,8 +181,10 @@ class Endpoint:
 
     def receive_stamped(self):
         """``(datagram, arrival, source)`` of the next datagram waiting, or ``None``:
-        ``arrival`` on the monotonic clock, from the kernel's stamp where there is one;
-        ``source`` the sender's ``(host, port)``."""
+        ``arrival`` on the monotonic clock, from the kernel's stamp where there is one
+        and it is plausible (within the second before the read: the stamp is on the
+        wall clock, which may be stepped), else the read's own instant; ``source`` the
+        sender's ``(host, port)``."""
         while True:
             try:
                 data, anc, _, source = self.sock.recvmsg(MAX_DATAGRAM, 64)
@@ -189,9 +199,16 @@ class Endpoint:
                 if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and \
                         len(raw) >= _TIMESPEC.size:
                     sec, nsec = _TIMESPEC.unpack_from(raw)
-                    arrival = sec + nsec * 1e-9 - (time.time() - time.monotonic())
+                    arrival = sec + nsec * 1e-9 - time.time()  # s before now, wall clock
+            read_at = time.monotonic()
+            # the kernel's stamp is on the wall clock, which may be stepped (NTP, an
+            # operator): kept only when it says the datagram came within the last second
+            if arrival is not None and -1.0 <= arrival <= 1e-3:
+                arrival += read_at
+            else:
+                arrival = read_at
             source = None if source is None else source[:2]
-            return data, (time.monotonic() if arrival is None else arrival), source
+            return data, arrival, source
 
     def kernel_drops(self):
         """Datagrams the kernel dropped for this socket, its buffer full: the ``drops`` of

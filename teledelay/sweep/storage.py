@@ -15,7 +15,7 @@ import pathlib
 import numpy as np
 
 from ..keys import ScenarioError
-from ..result import atomic_write
+from ..result import atomic_write, hold_folder
 
 __all__ = ["read_results"]
 
@@ -147,25 +147,4 @@ def read_results(folder):
 def lock_folder(state, out):
     """Hold ``DIR/.sweep/lock`` (flock) for this sweep, or refuse at once. The OS drops
     the lock when its process ends, however it ends."""
-    try:
-        import fcntl
-    except ImportError:  # not POSIX: no lock
-        return None
-    try:
-        fh = open(state / LOCK, "a+")
-    except OSError as exc:
-        raise ScenarioError(f"--out: cannot create the lock {state / LOCK} "
-                            f"({exc.strerror})") from None
-    try:
-        fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        fh.seek(0)
-        holder = fh.read().strip() or "unknown"
-        fh.close()
-        raise ScenarioError(f"--out: {out} is in use by another sweep (pid {holder}); wait "
-                            "for it to end or use another folder") from None
-    fh.seek(0)
-    fh.truncate()
-    fh.write(f"{os.getpid()}\n")
-    fh.flush()
-    return fh
+    return hold_folder(out, "sweep", lockfile=state / LOCK)
