@@ -416,10 +416,11 @@ def _cmd_station(args):
     except BaseException:
         station.write(out)
         raise
-    # whatever the ending, what was recorded is kept (with how far it is from run)
-    if station.k:
-        station.vs_simulation()
+    # whatever the ending, what was recorded is kept first; then how far it is from run
+    # (a simulation: on a machine that has not compiled it yet, minutes)
     station.write(out)
+    if station.k and not args.no_simulation and station.vs_simulation() is not None:
+        station.write(out, loop_only=True)
     loop = station.loop_figures()
     timing = loop[args.side]
     rx = loop["receive"]
@@ -789,6 +790,10 @@ def build_parser():
     p.add_argument("--spin", metavar="SECONDS", help="busy wait before each sample (default 3e-4)")
     p.add_argument("--realtime", action="store_true",
                    help="run the loop under SCHED_FIFO where the system allows it")
+    p.add_argument("--no-simulation", action="store_true",
+                   help="do not simulate the scenario at the end to say how far the run is "
+                        "from it (vs_simulation; live and the console compare the merged "
+                        "run themselves)")
     p.add_argument("--device", metavar="MODULE:CALLABLE",
                    help="the arm to drive: a factory (loop, side) -> teledelay.devices.Device "
                         "(default: the scenario's simulated arm; docs/devices.md)")

@@ -26,9 +26,22 @@ from collections.abc import Mapping
 import numpy as np
 
 __all__ = ["Layout", "SignalLayout", "MEASUREMENTS", "measurement_layout", "AXES",
-           "task_axes", "trace_layout", "TraceLayout", "named_offsets", "chi_layout"]
+           "task_axes", "trace_layout", "TraceLayout", "named_offsets", "chi_layout",
+           "QUANTITIES", "chi_quantities"]
 
 AXES = "xyz"
+
+QUANTITIES = ("position", "velocity", "force", "energy", "wave", "joint")
+"""What an element of a packet is, declared with its field (``Layout([(name, width,
+quantity)])``): a task position from the start pose (m), a task velocity (m/s), a force
+(N), an energy (J), a wave variable (sqrt(W)), a joint coordinate (rad or m). The bound
+each is held to when a half receives it: :mod:`teledelay.controllers.bounds`."""
+
+
+def chi_quantities(l):
+    """The quantities of ``chi = [x, xd]`` (:func:`chi_layout`): ``l`` positions, then
+    ``l`` velocities."""
+    return ("position",) * l + ("velocity",) * l
 
 
 class Layout(Mapping):
@@ -36,16 +49,20 @@ class Layout(Mapping):
 
     Parameters
     ----------
-    fields : iterable of (str, int) or mapping
-        Field names (Python identifiers) and their widths (>= 0), in order.
+    fields : iterable of (str, int) or (str, int, quantity), or mapping
+        Field names (Python identifiers) and their widths (>= 0), in order; optionally
+        what each element is (one of :data:`QUANTITIES` for the whole field, or a tuple
+        of one per element; :meth:`quantities`).
     """
 
     def __init__(self, fields=()):
         items = list(fields.items() if isinstance(fields, Mapping) else fields)
         self._widths = {}
         self._offsets = {}
+        self._quantities = {}
         offset = 0
-        for name, width in items:
+        for item in items:
+            name, width, quantity = (tuple(item) + (None,))[:3]
             if not str(name).isidentifier():
                 raise ValueError(f"layout field {name!r}: not an identifier")
             if name in self._widths:
@@ -55,8 +72,20 @@ class Layout(Mapping):
                 raise ValueError(f"layout field {name!r}: negative width {width}")
             self._widths[name] = width
             self._offsets[name] = offset
+            if quantity is not None:
+                each = (quantity,) * width if isinstance(quantity, str) else tuple(quantity)
+                if len(each) != width or not set(each) <= set(QUANTITIES):
+                    raise ValueError(f"layout field {name!r}: quantities {quantity!r} are not "
+                                     f"{width} of {', '.join(QUANTITIES)}")
+                self._quantities[name] = each
             offset += width
         self.width = offset
+
+    def quantities(self):
+        """What each element of a vector of this layout is: a tuple of ``width`` entries,
+        each one of :data:`QUANTITIES` or None where the field declared none."""
+        return tuple(q for name, w in self._widths.items()
+                     for q in self._quantities.get(name, (None,) * w))
 
     def __getitem__(self, name):
         return self._widths[name]

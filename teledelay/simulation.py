@@ -37,6 +37,7 @@ from .channel import delay_samples, make_channel
 from .channel.models import make_schedules
 from .controllers import CONTROLLERS, LoopSetup
 from .controllers.base import check_packets
+from .controllers.bounds import input_bounds
 from .models.arm_setup import arm_setup, plant_parameters
 from .models.environment import make_environment
 from .models.operator import operator_from_section
@@ -142,6 +143,9 @@ def build_loop(scenario):
     spec = CONTROLLERS[scenario["controller"]["name"]]
     master_half, slave_half = spec.build(setup)
     check_packets(master_half, slave_half)
+    for half, other in ((master_half, slave_half), (slave_half, master_half)):
+        half.bound_inputs(input_bounds(half, other.sends, setup, sim["max_speed"],
+                                       sim["max_force"], sim["duration"]))
     notes = list(spec.check(setup)) if spec.check else []
     forward = make_channel(forward_held, master_half.rest_packet)
     backward = make_channel(backward_held, slave_half.rest_packet)

@@ -49,12 +49,20 @@ def _browser_or_skip():
     return chromium
 
 
+# these tests are about the page, not about real time: on a CI machine under load (the
+# suite's other worker compiling, Chromium drawing) a station can stall for more than the
+# default live.max_lateness (0.1 s), which ends its session as an overrun; a 2 s bound
+# lets such a stall pass (the watchdog still holds the arm through it)
+STALLS = ("--set", "live.max_lateness=2")
+
+
 @pytest.fixture(scope="module")
 def console(tmp_path_factory):
     chromium = _browser_or_skip()
     out = tmp_path_factory.mktemp("console") / "sessions"
     proc = subprocess.Popen([sys.executable, "-m", "teledelay.cli", "console", "paper-fig3",
-                             "--port", "0", "--out", str(out), "--duration", "120"],
+                             "--port", "0", "--out", str(out), "--duration", "120",
+                             *STALLS],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     first = proc.stdout.readline().strip()
     assert first.startswith("console: http://127.0.0.1:"), first + proc.stderr.read()
@@ -283,7 +291,7 @@ TABLE = -0.1  # m: panda-table's plane, z = -wall_x along the normal -z
 def test_in_space_both_views_drag_the_hand_and_the_slave_holds_on_the_table(console, tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "teledelay.cli", "console", "panda-table",
                              "--port", "0", "--out", str(tmp_path / "sessions"),
-                             "--duration", "60"],
+                             "--duration", "60", *STALLS],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     page = None
     try:

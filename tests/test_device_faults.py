@@ -318,3 +318,35 @@ def test_a_station_fallen_behind_real_time_stops_in_its_safe_state(monkeypatch):
     assert 200 <= st.k <= 201
     assert figures["master"]["realtime"] is False and held  # the safe state was commanded
     assert st.metrics()["stable"] is False
+
+
+def test_a_signal_stops_a_station_waiting_for_a_far_start(monkeypatch):
+    """A start instant 600 s ahead (within what a clock exchange with a long
+    ``--sync-timeout`` may agree): SIGTERM ends the wait at once (before: the station
+    slept until the start, deaf to it)."""
+    import threading
+
+    from teledelay.live import Station, station as station_module
+    from teledelay.live.clock import ClockSync
+    from teledelay.live.guard import StopFlag
+
+    sc = load_scenario("paper-fig3", overrides={"simulation.duration": 0.2})
+    listen, peer = free_ports(2)
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    stop = StopFlag().install()
+    try:
+        st = Station("master", sc, ("127.0.0.1", listen), ("127.0.0.1", peer), stop=stop)
+        monkeypatch.setattr(station_module, "master_sync", lambda *a, **k: ClockSync(
+            0.0, None, station_module.now() + 600.0, 1, True))
+        timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGTERM))
+        timer.start()
+        began = time.monotonic()
+        code = st.run()
+        waited = time.monotonic() - began
+        timer.join()
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    assert code == 130 and st.status == "interrupted", st.message
+    assert st.k == 0 and "signal 15" in st.message
+    assert waited < 300.0  # ended by the signal, not by the start 600 s away

@@ -27,7 +27,7 @@ import numpy as np
 from .._jit import kernel
 from ..keys import Key
 from ..models.environment import along_normal
-from ..signals import Layout, SignalLayout, task_axes
+from ..signals import Layout, SignalLayout, chi_quantities, task_axes
 from . import gains
 from .base import ControllerHalf, ControllerSpec, put, register_half
 from .fictitious import (LOCAL_LAWS, make_design, master_force, master_impedance_acceleration,
@@ -102,12 +102,12 @@ they are rare (counted in the master's ``predictor_rebuilds``)."""
 
 def FORWARD(l):  # noqa: N802 - a declaration, named like the constant it stands for
     """Master to slave: the master's end-effector state."""
-    return Layout([("chi_m", 2 * l)])
+    return Layout([("chi_m", 2 * l, chi_quantities(l))])
 
 
 def BACKWARD(l):  # noqa: N802
     """Slave to master: the slave's end-effector state and the measured contact force."""
-    return Layout([("chi_s", 2 * l), ("f_e", l)])
+    return Layout([("chi_s", 2 * l, chi_quantities(l)), ("f_e", l, "force")])
 
 
 def design_for(setup):

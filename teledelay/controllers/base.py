@@ -176,6 +176,29 @@ class ControllerHalf:
         self._log = np.zeros(max(self.log.width, 1))
         self._rx = np.zeros(self.rx_width)
         self._entry = None  # (params, state, the step's compiled entry), see step_raw
+        self.bounds = None  # InputBounds, set by bound_inputs (build_loop does)
+        self._meas_slices = [self.measurements.slice(name) for name in MEASUREMENTS]
+
+    def bound_inputs(self, bounds):
+        """Hold every later :meth:`step` to ``bounds`` (an
+        :class:`~teledelay.controllers.bounds.InputBounds`; None: finiteness only). A
+        loop wired by :func:`teledelay.simulation.build_loop` has its halves bounded by
+        the scenario's envelope (:mod:`teledelay.controllers.bounds`)."""
+        if bounds is not None and (bounds.measurements.shape != (self.measurements.width,)
+                                   or bounds.received.shape != (self.rx_width,)):
+            raise ValueError(f"bounds of {bounds.measurements.shape} and "
+                             f"{bounds.received.shape} for a half measuring "
+                             f"{self.measurements.width} and receiving {self.rx_width}")
+        self.bounds = bounds
+
+    def refusal(self, received):
+        """None when the packet ``received`` (a float64 vector of the received width)
+        lies within the half's bounds, else the one line :meth:`step` would refuse it
+        with: what a station checks a packet with before its channel keeps it."""
+        b = self.bounds
+        if b is None:
+            return None
+        return _beyond("received", received, b.received, b.why_received, self.receives)
 
     def diagnostics(self):
         """The half's counters so far, ``{name: int}``: ``saturated_samples`` (samples whose
@@ -230,15 +253,25 @@ class ControllerHalf:
         other side) and ``received_step`` (the sample index it was sent at). The sample
         index of this call is :attr:`k`, counted from 0 by the half itself.
 
-        Everything is checked before the kernel runs (widths, real and finite values,
-        a stamp before the current sample); a refused sample raises ``ValueError``
-        naming the field and leaves the half as it was. The arrays of the command are
+        Everything is checked before the kernel runs (widths, real and finite values
+        within the half's :attr:`bounds`, a stamp before the current sample); a refused
+        sample raises ``ValueError`` naming the field and leaves the half as it was: the
+        next good sample goes on as if the refused one had never come. The arrays of the command are
         the half's own buffers, overwritten by the next call: copy them to keep them.
         """
         m = measurements
         values = [_finite_vector(m, name, self.measurements[name]) for name in MEASUREMENTS]
         received = _finite_vector(m, "received", self.rx_width)
         received_step = _sample_index(m, self.k)
+        b = self.bounds
+        if b is not None:  # finite is not enough: within the envelope (.bounds)
+            for name, value, sl in zip(MEASUREMENTS, values, self._meas_slices):
+                said = _beyond(name, value, b.measurements[sl], b.why_measurements[sl])
+                if said:
+                    raise ValueError(said)
+            said = _beyond("received", received, b.received, b.why_received, self.receives)
+            if said:
+                raise ValueError(said)
         # everything is checked before anything is written: a refused sample leaves the
         # half exactly as it was
         for buffer, value in zip(self._meas, values):
@@ -297,6 +330,23 @@ def _finite_vector(measurements, name, width):
         raise ValueError(f"{name}: non-finite value {float(a[~np.isfinite(a)][0])!r} at index "
                          f"{int(np.nonzero(~np.isfinite(a))[0][0])}")
     return a
+
+
+def _beyond(name, value, bound, why, layout=None):
+    """None when ``|value| <= bound`` element by element, else the refusal's line
+    naming the first element beyond (by its field of ``layout`` when given)."""
+    out = ~(np.abs(value) <= bound)
+    if not out.any():
+        return None
+    i = int(np.nonzero(out)[0][0])
+    where = f"{name}[{i}]"
+    if layout is not None:
+        for field in layout:
+            sl = layout.slice(field)
+            if sl.start <= i < sl.stop:
+                where = f"{name} {field}[{i - sl.start}]"
+    return (f"{where}: {float(value[i])!r} is beyond the envelope (|value| <= {why}); "
+            "the sample is refused, the half left as it was")
 
 
 def _sample_index(measurements, k):

@@ -72,7 +72,8 @@ PDDampingState = namedtuple("PDDampingState", ["local", "chi", "e", "f", "work",
 def packet(space, n, l, side):
     """What a P+d half sends: its position (end effector, or joints in joint space)."""
     name = "x_" if space == "task" else "q_"
-    return Layout([(name + side[0], l if space == "task" else n)])
+    return Layout([(name + side[0], l if space == "task" else n,
+                     "position" if space == "task" else "joint")])
 
 
 @kernel

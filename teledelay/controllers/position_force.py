@@ -22,7 +22,7 @@ from collections import namedtuple
 import numpy as np
 
 from .._jit import kernel
-from ..signals import Layout, SignalLayout
+from ..signals import Layout, SignalLayout, chi_quantities
 from . import gains
 from .base import ControllerHalf, ControllerSpec, put, register_half
 from .local import (end_effector_state, gravity_compensated_torque, gravity_parameters,
@@ -38,12 +38,12 @@ KEYS = SLAVE_KEYS + (gains.MASTER_DAMPING, gains.FORCE_SCALE)
 
 def FORWARD(l):  # noqa: N802 - a declaration
     """Master to slave: the master's end-effector state."""
-    return Layout([("chi_m", 2 * l)])
+    return Layout([("chi_m", 2 * l, chi_quantities(l))])
 
 
 def BACKWARD(l):  # noqa: N802
     """Slave to master: the measured contact force."""
-    return Layout([("f_e", l)])
+    return Layout([("f_e", l, "force")])
 
 
 PositionForceParams = namedtuple("PositionForceParams",

@@ -22,7 +22,7 @@ from collections import namedtuple
 import numpy as np
 
 from .._jit import kernel
-from ..signals import Layout
+from ..signals import Layout, chi_quantities
 from . import gains
 from .base import ControllerHalf, ControllerSpec, put, register_half
 from .local import (end_effector_state, gravity_compensated_torque, gravity_parameters,
@@ -36,12 +36,12 @@ KEYS = (gains.SLAVE_STIFFNESS, gains.SLAVE_DAMPING, gains.MASTER_DAMPING, gains.
 
 def FORWARD(l):  # noqa: N802 - a declaration
     """Master to slave: the master's end-effector state."""
-    return Layout([("chi_m", 2 * l)])
+    return Layout([("chi_m", 2 * l, chi_quantities(l))])
 
 
 def BACKWARD(l):  # noqa: N802
     """Slave to master: the slave's end-effector state."""
-    return Layout([("chi_s", 2 * l)])
+    return Layout([("chi_s", 2 * l, chi_quantities(l))])
 
 
 CouplingParams = namedtuple("CouplingParams", ["local", "theta_g", "stiffness", "damping",

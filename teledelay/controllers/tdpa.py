@@ -29,7 +29,7 @@ from collections import namedtuple
 import numpy as np
 
 from .._jit import kernel
-from ..signals import Layout, SignalLayout
+from ..signals import Layout, SignalLayout, chi_quantities
 from .base import ControllerHalf, ControllerSpec, put, register_half
 from .local import end_effector_state, gravity_compensated_torque, limit_force, xd_index
 from .position_force import KEYS, make_params, master_display_force, slave_pd_force
@@ -39,12 +39,12 @@ __all__ = ["SPEC", "passivity_controller", "FORWARD", "BACKWARD"]
 
 def FORWARD(l):  # noqa: N802 - a declaration
     """Master to slave: the master's end-effector state and the energy it has taken in."""
-    return Layout([("chi_m", 2 * l), ("E_in_m", 1)])
+    return Layout([("chi_m", 2 * l, chi_quantities(l)), ("E_in_m", 1, "energy")])
 
 
 def BACKWARD(l):  # noqa: N802
     """Slave to master: the measured contact force and the energy the slave has taken in."""
-    return Layout([("f_e", l), ("E_in_s", 1)])
+    return Layout([("f_e", l, "force"), ("E_in_s", 1, "energy")])
 
 
 TDPAMasterState = namedtuple("TDPAMasterState", ["local", "chi", "f", "energy"])

@@ -57,12 +57,12 @@ KEYS = (
 
 def FORWARD(l):  # noqa: N802 - a declaration
     """Master to slave: the forward wave, and the master position for the drift correction."""
-    return Layout([("u_m", l), ("x_m", l)])
+    return Layout([("u_m", l, "wave"), ("x_m", l, "position")])
 
 
 def BACKWARD(l):  # noqa: N802
     """Slave to master: the returning wave."""
-    return Layout([("v_s", l)])
+    return Layout([("v_s", l, "wave")])
 
 
 WaveParams = namedtuple("WaveParams", ["local", "theta_g", "b", "stiffness", "damping",

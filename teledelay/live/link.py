@@ -10,7 +10,8 @@ is dropped and counted by its cause (``loop.json``'s ``dropped``):
     its tag does not check under the pair's key (a stranger, or a changed datagram);
 ``malformed``
     not a packet of this wire's version, a width that does not match, or (checked by
-    the station) a payload with a non-finite value or an index outside the run;
+    the station) a payload with a non-finite value or one beyond the receiving half's
+    envelope (:mod:`teledelay.controllers.bounds`), or an index outside the run;
 ``session``
     the wrong role, or a session other than the one the pair agreed (:mod:`.pairing`);
 ``replay``

@@ -100,7 +100,8 @@ def station_command(side, args, ports, folder, watchdog, sync_timeout, extra=(),
     listen, peer = (ports[0], ports[1]) if side == "master" else (ports[1], ports[0])
     cmd = [sys.executable, "-m", "teledelay.cli", "station", side, args.scenario,
            "--listen", f"127.0.0.1:{listen}", "--peer", f"127.0.0.1:{peer}",
-           "--out", str(folder), "--sync-timeout", repr(float(sync_timeout))]
+           "--out", str(folder), "--sync-timeout", repr(float(sync_timeout)),
+           "--no-simulation"]  # the merged run is compared, once
     if args.controller:
         cmd += ["--controller", args.controller]
     for item in args.set:

@@ -63,7 +63,7 @@ from ..recording import write_rows
 from ..devices.base import DeviceFault, check_reading
 from .channel import EmulatedChannel
 from .guard import Deadline, Interrupted, Late, StopFlag, waiting
-from .clock import master_sync, now, request_slice, slave_sync, wait_until
+from .clock import master_sync, now, request_slice, slave_sync, slice_now, wait_until
 from .hand import HandInput, LiveHand
 from .monitor import Monitor
 from .auth import NO_KEY, ReplayWindow
@@ -294,7 +294,8 @@ class Station:
                 return
             payload = packet.payload
             if payload.size != self.channel.rest.size or not all(
-                    map(math.isfinite, payload.tolist())):
+                    map(math.isfinite, payload.tolist())) or \
+                    self.half.refusal(payload) is not None:  # the half's envelope
                 link.drop("malformed")
                 return
             self.window.mark(index)
@@ -348,7 +349,7 @@ class Station:
         stop = self._stop if self._stop is not None else StopFlag().install()
         flag = stop if isinstance(stop, StopFlag) else StopFlag()  # never installed
         deadline = self._deadline = Deadline()
-        restore = None
+        restore = slice_before = None
         began = now()
         try:
             with flag.waiting():
@@ -368,6 +369,7 @@ class Station:
             restore = self._enter_realtime() if self.realtime else None
             if restore is None:
                 try:
+                    slice_before = slice_now()
                     self.scheduling = request_slice()
                 except OSError as exc:
                     self.scheduling = f"{self.scheduling} (no short slice: {exc})"
@@ -385,6 +387,11 @@ class Station:
                 self._park(deadline)
             finally:
                 deadline.uninstall()
+                if slice_before is not None:  # the thread's slice as it was (in-process use)
+                    try:
+                        request_slice(slice_before * 1e-9)
+                    except OSError:
+                        pass
                 if restore is not None:
                     try:
                         os.sched_setscheduler(0, restore[0], os.sched_param(restore[1]))
@@ -557,6 +564,19 @@ class Station:
                 mark[2] = now()
                 # 3. the half
                 row = self.rows[k]
+                if not np.all(np.abs(force) <= max_force) and all(
+                        map(math.isfinite, force.tolist())):  # before the half refuses it
+                    self._record(row, t, x_now, xd_now, force, None, g, off, q, c_sig, nsig,
+                                 None, c_rx, stamp, c_wd, 1.0, master)
+                    self._watched(k, row)
+                    self.k = k + 1
+                    self.status = FORCE
+                    self.message = (f"the {self.side} left the envelope at t = {t:.3f} s "
+                                    f"({FORCE}, or beyond the device's declared limits: its "
+                                    "force sensor); safe state (zero force, gravity held), "
+                                    "stopped")
+                    self._hold_after(k)
+                    break
                 try:
                     for name, v in (("x", x_now), ("xd", xd_now)):  # the device's own
                         if not all(map(math.isfinite, v.tolist())):
@@ -841,13 +861,18 @@ class Station:
             out["predictor_dropped_maps"] = self.half.dropped_predictor_maps
         return out
 
-    def write(self, out):
-        """``trace.csv``, ``metrics.json``, ``scenario.toml`` and ``loop.json`` into ``out``."""
+    def write(self, out, loop_only=False):
+        """``trace.csv``, ``metrics.json``, ``scenario.toml`` and ``loop.json`` into ``out``
+        (``loop_only``: ``loop.json`` alone, written again)."""
         from ..result import atomic_write
         from ..scenario import to_toml
 
         out = pathlib.Path(out)
         out.mkdir(parents=True, exist_ok=True)
+        if loop_only:
+            atomic_write(out / "loop.json",
+                         lambda fh: fh.write(json.dumps(self.loop_figures(), indent=2) + "\n"))
+            return out
         data = self.rows[:self.k]
 
         def trace_writer(fh):
