@@ -169,15 +169,21 @@ class ControllerHalf:
         if type(state) not in _KERNELS:
             raise ValueError(f"no step kernel is registered for the state type "
                              f"{type(state).__qualname__} (register_half)")
-        self._meas = make_meas(self.n, self.l)
+        # the inputs of a sample, one buffer (checked at once): the measurements, then
+        # the received packet; the kernel's buffers are views of it
+        mw = self.measurements.width
+        self._flat = np.zeros(mw + self.rx_width)
+        self._views()
+        self._inputs = tuple((name, self.measurements.slice(name), self.measurements[name])
+                             for name in MEASUREMENTS) + (
+            ("received", slice(mw, mw + self.rx_width), self.rx_width),)
         self._tau = np.zeros(self.n)
         self._force = np.zeros(self.l)
         self._tx = np.zeros(self.tx_width)
         self._log = np.zeros(max(self.log.width, 1))
-        self._rx = np.zeros(self.rx_width)
         self._entry = None  # (params, state, the step's compiled entry), see step_raw
         self.bounds = None  # InputBounds, set by bound_inputs (build_loop does)
-        self._meas_slices = [self.measurements.slice(name) for name in MEASUREMENTS]
+        self._limit = np.full(self._flat.size, _LARGEST)  # |input| <= limit: one test
 
     def bound_inputs(self, bounds):
         """Hold every later :meth:`step` to ``bounds`` (an
@@ -190,6 +196,10 @@ class ControllerHalf:
                              f"{bounds.received.shape} for a half measuring "
                              f"{self.measurements.width} and receiving {self.rx_width}")
         self.bounds = bounds
+        self._limit = np.full(self._flat.size, _LARGEST)
+        if bounds is not None:  # inf (no bound) as the largest float: NaN and inf fail it
+            self._limit[:] = np.minimum(np.concatenate([bounds.measurements,
+                                                        bounds.received]), _LARGEST)
 
     def refusal(self, received):
         """None when the packet ``received`` (a float64 vector of the received width)
@@ -199,6 +209,19 @@ class ControllerHalf:
         if b is None:
             return None
         return _beyond("received", received, b.received, b.why_received, self.receives)
+
+    def _views(self):
+        """The kernel's input buffers as views of the one checked buffer."""
+        self._meas = Meas(*(self._flat[self.measurements.slice(name)]
+                            for name in MEASUREMENTS))
+        self._rx = self._flat[self.measurements.width:]
+
+    def __setstate__(self, state):
+        # a copy (copy.deepcopy, pickle) copies each array on its own: the views are
+        # made again on the copy's buffer, and the compiled entry is typed again
+        self.__dict__.update(state)
+        self._views()
+        self._entry = None
 
     def diagnostics(self):
         """The half's counters so far, ``{name: int}``: ``saturated_samples`` (samples whose
@@ -260,26 +283,38 @@ class ControllerHalf:
         the half's own buffers, overwritten by the next call: copy them to keep them.
         """
         m = measurements
-        values = [_finite_vector(m, name, self.measurements[name]) for name in MEASUREMENTS]
-        received = _finite_vector(m, "received", self.rx_width)
+        flat = self._flat  # the inputs' buffer only: no state of the half is in it
+        for name, sl, width in self._inputs:
+            a = getattr(m, name, None)
+            if type(a) is np.ndarray and a.shape == (width,) and a.dtype.kind in "biuf":
+                flat[sl] = a
+            else:  # a list, a wrong shape or type: converted, or refused naming the field
+                flat[sl] = _finite_vector(m, name, width)
+        if not (np.abs(flat) <= self._limit).all():  # non-finite, or beyond the envelope
+            self._refuse(m)
         received_step = _sample_index(m, self.k)
-        b = self.bounds
-        if b is not None:  # finite is not enough: within the envelope (.bounds)
-            for name, value, sl in zip(MEASUREMENTS, values, self._meas_slices):
-                said = _beyond(name, value, b.measurements[sl], b.why_measurements[sl])
-                if said:
-                    raise ValueError(said)
-            said = _beyond("received", received, b.received, b.why_received, self.receives)
-            if said:
-                raise ValueError(said)
-        # everything is checked before anything is written: a refused sample leaves the
-        # half exactly as it was
-        for buffer, value in zip(self._meas, values):
-            buffer[:] = value
-        self._rx[:] = received
+        # everything is checked before the kernel runs: a refused sample leaves the half
+        # exactly as it was
         self.step_raw(self.k, self._meas, self._rx, received_step)
         self.k += 1
         return Command(self._tau, self._force, self._tx, self._log[:len(self.signals)])
+
+    def _refuse(self, m):
+        """Raise the ValueError of the first input that is not finite, or beyond the
+        envelope, naming it (the slow path of :meth:`step`)."""
+        for name, sl, width in self._inputs:
+            _finite_vector(m, name, width)
+        b = self.bounds
+        if b is not None:
+            for name, sl, width in self._inputs[:-1]:
+                said = _beyond(name, self._flat[sl], b.measurements[sl],
+                               b.why_measurements[sl])
+                if said:
+                    raise ValueError(said)
+            said = _beyond("received", self._rx, b.received, b.why_received, self.receives)
+            if said:
+                raise ValueError(said)
+        raise ValueError("an input is beyond the largest float")  # not reached
 
     def step_raw(self, k, meas, rx, rx_step):
         """The kernel itself, unchecked: ``meas`` a :data:`Meas`, writes the buffers.
@@ -330,6 +365,9 @@ def _finite_vector(measurements, name, width):
         raise ValueError(f"{name}: non-finite value {float(a[~np.isfinite(a)][0])!r} at index "
                          f"{int(np.nonzero(~np.isfinite(a))[0][0])}")
     return a
+
+
+_LARGEST = np.finfo(np.float64).max
 
 
 def _beyond(name, value, bound, why, layout=None):
