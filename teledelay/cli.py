@@ -367,7 +367,7 @@ def _cmd_station(args):
         f"{_timestamp()}"), STATION_FILES + (("operator.csv",) if args.hand_fd is not None
                                               else ()))
     from .live import EXIT_INTERRUPTED, Station
-    from .live.station import timing_line
+    from .live.station import REALTIME_RULE, timing_line
 
     try:
         station = Station(args.side, scenario, listen, peer, watchdog=watchdog,
@@ -436,8 +436,9 @@ def _cmd_station(args):
                        for k in names))
     if not timing["realtime"]:
         print(f"station {args.side}: not a real-time run: a sample started "
-              f"{timing['start_lateness_max'] * 1e3:.3f} ms late (more than a period) and "
-              f"{100.0 * timing['late_share']:.1f} % missed their deadline", flush=True)
+              f"{timing['start_lateness_max'] * 1e3:.3f} ms late and "
+              f"{100.0 * timing['late_share']:.1f} % missed their deadline "
+              f"({REALTIME_RULE})", flush=True)
     if station.message:
         print(f"teledelay station {args.side}: {station.message}", file=sys.stderr)
     print(f"wrote {out}/ ({', '.join(STATION_FILES)})")

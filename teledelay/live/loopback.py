@@ -29,7 +29,8 @@ import warnings
 
 import numpy as np
 
-from .station import EXIT_INTERRUPTED, STATION_FILES, rms_distance, timing_line
+from .station import (EXIT_INTERRUPTED, REALTIME_RULE, STATION_FILES, rms_distance,
+                      timing_line)
 
 __all__ = ["LIVE_FILES", "run_live", "free_ports", "merge_traces", "station_command",
            "station_env", "finish_live", "read_station_csv", "RunKey", "STOP_WITH_PARENT"]
@@ -354,9 +355,9 @@ def _summary(report, stream):
                         f"{_ms(t['start_lateness_max'])} late and missed "
                         f"{100.0 * (t['late_share'] or 0.0):.1f} % of its deadlines")
     if late:
-        stream.write("not a real-time run: " + "; ".join(late) + " (samples run back to "
-                     "back to catch up; a real device cannot be caught up: see "
-                     "vs simulation)\n")
+        stream.write("not a real-time run: " + "; ".join(late) + f" ({REALTIME_RULE}; a "
+                     "late station runs samples back to back to catch up, which a real "
+                     "device cannot: see vs simulation)\n")
     for d in ("forward", "backward"):
         x = report[d]
         stream.write(f"{d:<8} sent {x['sent']}, received {x['received']}, lost {x['lost']}, "

@@ -72,13 +72,18 @@ from .pairing import announcement
 from .wire import BYE, DATA, Endpoint
 
 __all__ = ["Station", "STATION_FILES", "EXIT_FAULT", "EXIT_INTERRUPTED", "DEFAULT_WATCHDOG",
-           "DEFAULT_MAX_LATENESS", "side_columns", "rms_distance", "timing_line"]
+           "DEFAULT_MAX_LATENESS", "side_columns", "rms_distance", "timing_line",
+           "REALTIME_RULE"]
 
 STATION_FILES = ("trace.csv", "metrics.json", "scenario.toml", "loop.json")
 EXIT_FAULT = 1
 EXIT_INTERRUPTED = 130
 DEFAULT_WATCHDOG = 0.1  # s beyond the expected delay (the default of live.watchdog)
 DEFAULT_MAX_LATENESS = 0.1  # s behind real time (the default of live.max_lateness)
+# a run is said to have kept real time (loop.json's "realtime") when no sample was
+# released more than this many periods late and at most this share missed its deadline
+REALTIME_LATENESS = 5
+REALTIME_SHARE = 0.01
 (COMPLETED, NON_FINITE, SPEED, FORCE, TORQUE, INTERRUPTED, DEVICE_FAULT, OVERRUN,
  NETWORK_FAULT) = STATUS
 
@@ -117,6 +122,10 @@ def timing_line(t):
             f"{ms(t.get('period_p99'))}, max {ms(t.get('period_max'))}; worst lateness "
             f"{ms(t.get('start_lateness_max'))}, {t['deadline_misses']} deadline misses"
             + ("" if share is None else f" ({100.0 * share:.2f} %)"))
+
+
+REALTIME_RULE = (f"real time: at most {REALTIME_LATENESS} periods late, at most "
+                 f"{100 * REALTIME_SHARE:g} % of the deadlines missed")
 
 
 class Station:
@@ -766,10 +775,11 @@ class Station:
                   "start_lateness_max": stat(lateness, np.max),
                   "start_lateness_p99": stat(lateness, lambda v: np.percentile(v, 99)),
                   "late_share": float(misses / n) if n else None,
-                  # every sample released within a period of its instant: none was run
-                  # back to back to catch up (a real device cannot be caught up)
-                  "realtime": bool(self.status != OVERRUN and (
-                      not n or float(lateness.max()) <= self.dt))}
+                  # kept real time: no release later than a few periods, few deadlines
+                  # missed (a real device cannot be caught up by samples run back to back)
+                  "realtime": bool(self.status != OVERRUN and (not n or (
+                      float(lateness.max()) <= REALTIME_LATENESS * self.dt
+                      and misses <= REALTIME_SHARE * n)))}
         # each phase's duration over the samples that ran every phase
         marks = self.marks[:n]
         full = marks[:, -1] > 0
