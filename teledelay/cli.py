@@ -322,9 +322,11 @@ def _cmd_station(args):
             raise ScenarioError(f"{what}: cannot resolve {host!r} "
                                 f"({exc.strerror or exc})") from None
         families[what] = {info[0] for info in found}
+        if what == "--peer":
+            resolved = {info[4][0] for info in found}
     if listen == peer:
         raise ScenarioError(f"--peer: {args.peer} is this station's own --listen address")
-    _check_peer(args.peer, peer, families)
+    _check_peer(args.peer, peer, families, resolved)
     from .live.auth import NO_KEY, read_key_file
 
     if args.key is not None:
@@ -384,9 +386,9 @@ def _cmd_station(args):
         if device is None:
             raise
         raise ScenarioError(f"--device: {exc}") from None
-    except Interrupted as exc:  # the device was being opened: nothing ran, nothing written
-        print(f"teledelay station {args.side}: {exc} while the device was opened; nothing "
-              "ran", file=sys.stderr)
+    except Interrupted as exc:  # the loop built, the device opened: nothing ran or written
+        print(f"teledelay station {args.side}: {exc} while the station was set up (its "
+              "loop built, its device opened); nothing ran", file=sys.stderr)
         return EXIT_INTERRUPTED
     from .live.pairing import PairingError
     from .result import hold_folder
@@ -419,8 +421,15 @@ def _cmd_station(args):
     # whatever the ending, what was recorded is kept first; then how far it is from run
     # (a simulation: on a machine that has not compiled it yet, minutes)
     station.write(out)
-    if station.k and not args.no_simulation and station.vs_simulation() is not None:
-        station.write(out, loop_only=True)
+    if station.k and not args.no_simulation:
+        try:
+            with stop.waiting():  # a simulation to compare with: Ctrl-C ends it
+                if station.vs_simulation() is not None:
+                    station.write(out, loop_only=True)
+        except Interrupted:
+            print(f"station {args.side}: not compared with the simulation (interrupted)",
+                  file=sys.stderr)
+            code = code or EXIT_INTERRUPTED
     loop = station.loop_figures()
     timing = loop[args.side]
     rx = loop["receive"]
@@ -445,10 +454,12 @@ def _cmd_station(args):
     return code
 
 
-def _check_peer(text, peer, families):
+def _check_peer(text, peer, families, resolved):
     """Refuse a ``--peer`` no station can be at: port 0, an address of another family
-    than ``--listen``'s, a broadcast or multicast address (one line, before anything
-    runs; a peer that is merely absent is the clock exchange's to find)."""
+    than ``--listen``'s, a broadcast, multicast or unspecified address, as given or as
+    its name resolves (``resolved``: every address; an IPv4 address mapped into IPv6 is
+    judged as itself). One line, before anything runs; a peer that is merely absent is
+    the clock exchange's to find."""
     import ipaddress
     import socket
 
@@ -462,17 +473,20 @@ def _check_peer(text, peer, families):
         raise ScenarioError(f"--peer: {text} is an IPv{4 if listen_v6 else 6} address and "
                             f"--listen an IPv{6 if listen_v6 else 4} one: the socket cannot "
                             "send to it")
-    try:
-        address = ipaddress.ip_address(host.split("%")[0])
-    except ValueError:  # a name: what it resolves to is checked when connected
-        return
-    if address.is_multicast or (address.version == 4 and (
-            address == ipaddress.IPv4Address("255.255.255.255") or address.is_unspecified)) \
-            or (address.version == 6 and address.is_unspecified):
-        kind = "multicast" if address.is_multicast else (
-            "unspecified" if address.is_unspecified else "broadcast")
-        raise ScenarioError(f"--peer: {text} is {'an' if kind[0] == 'u' else 'a'} {kind} "
-                            "address, not one station's")
+    for found in sorted(resolved):
+        try:
+            address = ipaddress.ip_address(found.split("%")[0])
+        except ValueError:
+            continue
+        if address.version == 6 and address.ipv4_mapped is not None:
+            address = address.ipv4_mapped
+        kind = ("multicast" if address.is_multicast else "unspecified"
+                if address.is_unspecified else "broadcast"
+                if address == ipaddress.IPv4Address("255.255.255.255") else None)
+        if kind is not None:
+            named = "" if found == host else f" ({found})"
+            raise ScenarioError(f"--peer: {text}{named} is {'an' if kind[0] == 'u' else 'a'} "
+                                f"{kind} address, not one station's")
 
 
 def _is_loopback(host):

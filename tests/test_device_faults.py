@@ -24,6 +24,7 @@ AT = 100  # the sample a faulty device fails at
 _ADAPTER = f'''
 import math
 import os
+import signal
 import time
 
 import numpy as np
@@ -49,9 +50,13 @@ class Faulty(SimulatedArm):
 
     def read(self, t):
         state = super().read(t)
+        mode = self.mode
+        if mode == "first_read_nan" and t == 0.0:
+            return state._replace(q=np.full_like(state.q, math.nan))
+        if mode == "first_read_text" and t == 0.0:
+            return state._replace(q=np.array(["a"] * state.q.size))
         if not self._due(t):
             return state
-        mode = self.mode
         if mode == "read_raises":
             raise OSError("encoder lost")
         if mode == "read_none":
@@ -65,11 +70,25 @@ class Faulty(SimulatedArm):
             return state._replace(xd=np.full_like(state.xd, math.nan))
         if mode == "nan_position":
             return state._replace(x=np.full_like(state.x, math.nan))
+        if mode == "read_complex":
+            return state._replace(q=state.q + 1j)
+        if mode == "read_keyboard":
+            raise KeyboardInterrupt()
+        if mode == "read_exits":
+            raise SystemExit(7)
+        if mode == "read_lines":
+            raise RuntimeError("line one\\nline two")
+        if mode == "read_races":  # raises just before the sample's deadline fires
+            while signal.getitimer(signal.ITIMER_REAL)[0] > 3e-5:
+                pass
+            raise TimeoutError("the bus timed out")
         return state
 
     def command(self, tau):
         if self.mode == "command_raises" and self._due(self.time):
             raise RuntimeError("amplifier tripped")
+        if self.mode == "command_keyboard" and self._due(self.time):
+            raise KeyboardInterrupt()
         super().command(tau)
 
     def prepare(self):
@@ -81,6 +100,7 @@ class Faulty(SimulatedArm):
         super().prepare()
 
     def close(self):
+        _mark("closed-" + str(len([n for n in os.listdir(".") if n.startswith("closed-")])))
         if self.mode == "close_raises":
             raise OSError("port already gone")
         super().close()
@@ -95,8 +115,20 @@ def _factory(mode):
 
 for _mode in ("read_raises", "read_none", "read_wrong_shape", "read_blocks", "nan_velocity",
               "nan_position", "command_raises", "prepare_raises", "prepare_blocks",
-              "close_raises"):
+              "close_raises", "first_read_nan", "first_read_text", "read_complex",
+              "read_keyboard", "read_exits", "read_lines", "read_races", "command_keyboard",
+              "plain"):
     globals()[_mode] = _factory(_mode)
+
+
+def factory_keyboard(loop, side):
+    raise KeyboardInterrupt()
+
+
+def refused_limits(loop, side):
+    arm = Faulty(loop, side, "plain")
+    arm.limits = arm.limits._replace(max_force=-1.0)
+    return arm
 
 
 def factory_blocks(loop, side):
@@ -157,6 +189,12 @@ def _limits_of(**fields):
     ("max_speed", np.nan, "max_speed"),
     ("max_speed", 0.0, "positive"),
     ("max_speed", None, "max_speed"),
+    ("max_force", "5", "one number"),  # a string is no number (NumPy would parse it)
+    ("max_force", b"5", "one number"),
+    ("max_force", True, "one number"),  # nor a bool
+    ("max_torque", ["1", "2"], "2 numbers"),
+    ("max_torque", [1.0, [2.0]], "2 numbers"),  # ragged
+    ("max_force", -np.inf, "positive"),
 ])
 def test_a_limit_that_is_no_limit_is_refused_naming_the_device_and_field(field, value, says):
     arm = _limits_of(**{field: value})
@@ -209,6 +247,18 @@ def test_the_safe_state_never_exceeds_a_declared_torque_limit():
     ("read_wrong_shape", "q of shape (3,), expected (2,)", AT),
     ("command_raises", "command raised RuntimeError: amplifier tripped", AT + 1),
     ("prepare_raises", "prepare raised OSError: no answer on the bus", 0),
+    # found by review: a bad first reading had been a traceback and "completed"
+    ("first_read_nan", "first read: q: non-finite value", 0),
+    ("first_read_text", "q of <U1 values, expected real numbers", 0),
+    ("read_complex", "q of complex128 values, expected real numbers", AT),
+    # what the device raises, whatever it is (a KeyboardInterrupt, SystemExit of its own)
+    ("read_keyboard", "read raised KeyboardInterrupt", AT),
+    ("read_exits", "read raised SystemExit: 7", AT),
+    ("command_keyboard", "command raised KeyboardInterrupt", AT + 1),
+    ("read_lines", "read raised RuntimeError: line one / line two", AT),
+    # raised while the deadline's timer is about to fire: the fault, not a traceback
+    # (or, preempted there, the deadline first: "read did not return")
+    ("read_races", "the master device's read", AT),
 ])
 def test_a_device_call_that_fails_is_a_fault_with_files_and_no_traceback(tmp_path, spec, says,
                                                                         samples):
@@ -222,6 +272,49 @@ def test_a_device_call_that_fails_is_a_fault_with_files_and_no_traceback(tmp_pat
     assert loop["master"]["samples"] == samples
     metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert metrics["status"] == "device fault" and metrics["stable"] is False
+
+
+def test_a_factory_that_raises_keyboardinterrupt_is_refused_in_one_line(tmp_path):
+    proc = _station(tmp_path, "factory_keyboard")
+    assert proc.returncode == 2, proc.stderr
+    lines = _said(proc)
+    assert len(lines) == 1 and "could not open the master device (KeyboardInterrupt)" in \
+        lines[0], lines
+
+
+def test_a_device_refused_for_its_limits_is_closed(tmp_path):
+    # before: refused, but never closed (a real device would have stayed connected)
+    proc = _station(tmp_path, "refused_limits")
+    assert proc.returncode == 2 and "limits.max_force" in _said(proc)[0]
+    assert sorted(n for n in os.listdir(tmp_path) if n.startswith("closed-")) == ["closed-0"]
+
+
+def test_a_station_refused_at_pairing_closes_its_device_once(tmp_path):
+    # before: closed by run() and again by the command line: an adapter whose close
+    # raised the second time gave a traceback instead of the pairing's line
+    (tmp_path / "lab_faults.py").write_text(_ADAPTER)
+    a, b = free_ports(2)
+    slave = subprocess.Popen([sys.executable, "-m", "teledelay.cli", "station", "slave",
+                              "paper-fig4", "--listen", f"127.0.0.1:{b}", "--peer",
+                              f"127.0.0.1:{a}", "--out", str(tmp_path / "slave"),
+                              "--sync-timeout", "30"], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    try:
+        master = subprocess.run([sys.executable, "-m", "teledelay.cli", "station", "master",
+                                 "paper-fig3", "--listen", f"127.0.0.1:{a}", "--peer",
+                                 f"127.0.0.1:{b}", "--out", str(tmp_path / "out"),
+                                 "--sync-timeout", "30", "--device", "lab_faults:plain"],
+                                capture_output=True, text=True, timeout=TIMEOUT, cwd=tmp_path)
+        slave.communicate(timeout=TIMEOUT)
+    finally:
+        if slave.poll() is None:
+            slave.kill()
+            slave.wait()
+    assert master.returncode == 2, master.stderr
+    lines = _said(master)
+    assert len(lines) == 1 and "station master:" in lines[0], lines
+    assert sorted(n for n in os.listdir(tmp_path) if n.startswith("closed-")) == ["closed-0"]
+    assert not (tmp_path / "out").exists()
 
 
 def test_a_device_whose_close_raises_is_a_fault_after_a_complete_run(tmp_path):

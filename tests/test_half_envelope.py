@@ -99,7 +99,9 @@ def test_the_bounds_are_the_scenario_s_envelope():
     # within the envelope: accepted, and the station's check says nothing
     inside = slave.rest_packet.copy()
     assert master.refusal(np.array([0.79, -0.79, 9.9, -9.9, 9999.0, -9999.0])) is None
-    assert "chi_s[0]" in master.refusal(np.array([0.81, 0, 0, 0, 0, 0]))
+    said = master.refusal(np.array([0.81, 0, 0, 0, 0, 0]))
+    assert said.startswith("received chi_s[0]: 0.81 is beyond the envelope (|value| <= 0.8 m, "
+                           "twice the arms' reach)"), said  # its own bound, not all of them
     assert master.refusal(inside) is None
 
 

@@ -47,11 +47,15 @@ def _one_line(proc):
     ("127.0.0.1:{a}", "127.255.255.255:{b}", "is a broadcast address"),
     ("127.0.0.1:{a}", "224.0.0.1:{b}", "is a multicast address"),
     ("127.0.0.1:{a}", "0.0.0.0:{b}", "is an unspecified address"),
+    # found by review: judged as they resolve, an IPv4 address mapped into IPv6 as itself
+    ("127.0.0.1:{a}", "0:{b}", "(0.0.0.0) is an unspecified address"),
+    ("[::]:{a}", "[::ffff:224.0.0.1]:{b}", "is a multicast address"),
+    ("[::]:{a}", "[::ffff:0.0.0.0]:{b}", "is an unspecified address"),
 ])
 def test_a_peer_no_station_can_be_at_is_refused_before_anything_runs(tmp_path, listen, peer,
                                                                      says):
     # before: accepted, every send failed (send_errors 53), "sent 50" and "completed"
-    if "::1" in listen + peer and not socket.has_ipv6:
+    if "[" in listen + peer and not socket.has_ipv6:
         pytest.skip("no IPv6 on this machine")
     a, b = free_ports(2)
     proc = subprocess.run(_station_args(tmp_path / "out", listen.format(a=a),

@@ -372,7 +372,8 @@ _LARGEST = np.finfo(np.float64).max
 
 def _beyond(name, value, bound, why, layout=None):
     """None when ``|value| <= bound`` element by element, else the refusal's line
-    naming the first element beyond (by its field of ``layout`` when given)."""
+    naming the first element beyond (by its field of ``layout`` when given) and its
+    bound (``why``: what each element's bound is, in words)."""
     out = ~(np.abs(value) <= bound)
     if not out.any():
         return None
@@ -383,7 +384,7 @@ def _beyond(name, value, bound, why, layout=None):
             sl = layout.slice(field)
             if sl.start <= i < sl.stop:
                 where = f"{name} {field}[{i - sl.start}]"
-    return (f"{where}: {float(value[i])!r} is beyond the envelope (|value| <= {why}); "
+    return (f"{where}: {float(value[i])!r} is beyond the envelope (|value| <= {why[i]}); "
             "the sample is refused, the half left as it was")
 
 

@@ -31,7 +31,7 @@ Who computes the gravity torque of the safe state
 
 import numpy as np
 
-from .base import Device, DeviceLimits, DeviceState
+from .base import Device, DeviceLimits, DeviceState, one_line
 from .simulated import SimulatedArm
 
 __all__ = ["Device", "DeviceState", "DeviceLimits", "SimulatedArm", "make_device",
@@ -91,9 +91,10 @@ def open_device(device, loop, side):
         name = getattr(device, "__qualname__", device)
         try:
             made = device(loop, side)
-        except Exception as exc:  # a device not connected, a wrong argument: said in one line
+        except (Exception, KeyboardInterrupt, SystemExit) as exc:  # not connected, a wrong
+            # argument, its own exit: said in one line (a stop signal's own passes)
             raise ValueError(f"{name!r} could not open the {side} device "
-                             f"({type(exc).__name__}: {exc})") from None
+                             f"({one_line(exc)})") from None
         if not isinstance(made, Device):
             raise ValueError(f"{name!r} returned a {type(made).__name__}, not a "
                              f"teledelay.devices.Device")
@@ -103,7 +104,14 @@ def open_device(device, loop, side):
         raise ValueError(f"the device has {device.n_joints} joints and task dimension "
                          f"{device.task_dim}; the scenario's {side} arm {arm.n} and "
                          f"{loop.setup.l}")
-    checked_limits(device, side)
+    try:
+        checked_limits(device, side)
+    except ValueError:
+        try:  # refused: let it go (a real device would stay connected otherwise)
+            device.close()
+        except BaseException:  # its close failing changes nothing of the refusal
+            pass
+        raise
     return device
 
 
@@ -126,11 +134,13 @@ def checked_limits(device, side):
     for field, shape in shapes.items():
         value = getattr(limits, field)
         try:
-            a = np.array(value, dtype=np.float64)
-        except (TypeError, ValueError):
-            a = None
+            kind = np.asarray(value).dtype.kind if value is not None else "O"
+        except (TypeError, ValueError):  # ragged, or no array at all
+            kind = "O"
+        a = np.array(value, dtype=np.float64) if kind in "iuf" else None  # not bool, str
         if a is None or a.shape != shape:
-            want = f"{shape[0]} numbers (one per joint)" if shape else "one number"
+            want = (f"{shape[0]} number{'s' if shape[0] != 1 else ''} (one per joint)"
+                    if shape else "one number")
             raise ValueError(f"{name}: limits.{field} = {value!r}: expected {want}")
         if not np.all(a > 0):  # NaN fails too
             raise ValueError(f"{name}: limits.{field} = {value!r}: every limit must be "

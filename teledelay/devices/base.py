@@ -11,7 +11,8 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-__all__ = ["Device", "DeviceState", "DeviceLimits", "DeviceFault", "check_reading"]
+__all__ = ["Device", "DeviceState", "DeviceLimits", "DeviceFault", "check_reading",
+           "one_line"]
 
 
 class DeviceState(NamedTuple):
@@ -128,6 +129,13 @@ class DeviceFault(Exception):
     message names the device's side, the call and what was wrong."""
 
 
+def one_line(exc):
+    """``"Type: message"`` of an exception, its lines joined by " / " (a device's error
+    is said in one line, whatever its message holds)."""
+    text = " / ".join(line.strip() for line in str(exc).splitlines() if line.strip())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
 _READING = ("q", "qd", "x", "xd", "force")
 
 
@@ -145,6 +153,10 @@ def check_reading(state, n_joints, task_dim, who="the device"):
                           "teledelay.devices.DeviceState")
     for name in _READING + (("qdd",) if state.qdd is not None else ()):
         want = (task_dim,) if name in ("x", "xd", "force") else (n_joints,)
-        if _shape(getattr(state, name)) != want:
-            raise DeviceFault(f"{who}'s read: {name} of shape {_shape(getattr(state, name))}"
-                              f", expected {want}")
+        value = getattr(state, name)
+        if _shape(value) != want:
+            raise DeviceFault(f"{who}'s read: {name} of shape {_shape(value)}, expected "
+                              f"{want}")
+        if getattr(value, "dtype", None) is None or value.dtype.kind not in "biuf":
+            raise DeviceFault(f"{who}'s read: {name} of {value.dtype} values, expected real "
+                              "numbers")

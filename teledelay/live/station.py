@@ -60,7 +60,7 @@ import numpy as np
 
 from ..schedule import STATUS, is_stable
 from ..recording import write_rows
-from ..devices.base import DeviceFault, check_reading
+from ..devices.base import DeviceFault, check_reading, one_line
 from .channel import EmulatedChannel
 from .guard import Deadline, Interrupted, Late, StopFlag, waiting
 from .clock import master_sync, now, request_slice, slave_sync, slice_now, wait_until
@@ -189,7 +189,12 @@ class Station:
         # bound first: an address that cannot be had is bad input, before anything runs
         self.endpoint = Endpoint(listen, peer)
         self.link = Link(self.endpoint, key, side)
-        loop = build_loop(scenario)
+        try:
+            with waiting(stop):  # its first build may compile for minutes: a signal ends it
+                loop = build_loop(scenario)
+        except BaseException:
+            self.endpoint.close()
+            raise
         self.loop = loop
         self.hand = self.hand_input = None
         if hand_fd is not None:
@@ -218,12 +223,8 @@ class Station:
         except (ValueError, Interrupted):
             self.endpoint.close()
             raise
-        try:
-            self.limits = checked_limits(self.device, side)  # once, before anything moves
-        except ValueError:
-            self.endpoint.close()
-            self.device.close()
-            raise
+        self.limits = checked_limits(self.device, side)  # open_device checked them
+        self._closed = False  # the device (closed once, by run() or close())
         self.nj = self.arm.n
         # gravity hold: the controller's own arm model, the half's current parameters
         from ..controllers.local import make_kinematics
@@ -329,23 +330,27 @@ class Station:
 
         self._device("prepare", self.device.prepare)
         state = self._device("read", self.device.read, 0.0)
-        check_reading(state, self.nj, len(self.zero_force), f"the {self.side} device")
-        q, qd = np.asarray(state.q, dtype=np.float64), np.asarray(state.qd, dtype=np.float64)
+        who = f"the {self.side} device"
+        check_reading(state, self.nj, len(self.zero_force), who)
+        q, qd = np.array(state.q, dtype=np.float64), np.array(state.qd, dtype=np.float64)
+        for name in ("q", "qd", "x", "xd", "force"):  # the first reading is a reading
+            if not np.all(np.isfinite(getattr(state, name))):
+                raise DeviceFault(f"{who}'s first read: {name}: non-finite value")
         self._gravity(q.copy(), qd.copy())
         spare = copy.deepcopy(self.half)
         spare.step(Measurements(q.copy(), qd.copy(), np.zeros(self.nj), self.zero_force,
                                 self.channel.rest, -1))
 
     def _device(self, call, fn, *args):
-        """``fn(*args)``, a call of the device: whatever it raises is a :class:`DeviceFault`
-        naming the call."""
+        """``fn(*args)``, a call of the device: whatever it raises (a KeyboardInterrupt or
+        SystemExit of its own too) is a :class:`DeviceFault` naming the call."""
         try:
             return fn(*args)
-        except DeviceFault:
+        except (DeviceFault, Interrupted, Late):
             raise
-        except Exception as exc:  # the device's own error, said in one line
+        except BaseException as exc:  # the device's own error, said in one line
             raise DeviceFault(f"the {self.side} device's {call} raised "
-                              f"{type(exc).__name__}: {exc}") from None
+                              f"{one_line(exc)}") from None
 
     # ------------------------------------------------------------------ the loop
 
@@ -418,22 +423,26 @@ class Station:
         return EXIT_INTERRUPTED if self.status == INTERRUPTED else 0
 
     def close(self):
-        """Let the socket go (a station that will not run: refused at pairing)."""
+        """Let the socket go, and the device if :meth:`run` has not closed it already (a
+        station that will not run: refused at pairing)."""
         self.endpoint.close()
-        self.device.close()
+        if not self._closed:
+            self._closed = True
+            self.device.close()
 
     def _safe(self, q, qd, deadline):
         """``device.hold`` of the gravity torque at ``(q, qd)``, within ``max_lateness``;
         None, or what kept it from the device (said in the message)."""
         deadline.arm(self.max_lateness)
         try:
-            self.device.hold(self._gravity(q, qd))
+            try:
+                self.device.hold(self._gravity(q, qd))
+            finally:
+                deadline.disarm()
         except Late:
             return f"hold did not return within {self.max_lateness:g} s"
-        except Exception as exc:
-            return f"hold raised {type(exc).__name__}: {exc}"
-        finally:
-            deadline.disarm()
+        except BaseException as exc:  # the device's own, whatever it is
+            return f"hold raised {one_line(exc)}"
         return None
 
     def _park(self, deadline):
@@ -442,15 +451,17 @@ class Station:
         failed = []
         if self.last_q is not None and self._unsafe is None:  # not again if it failed
             failed.append(self._safe(self.last_q, self.last_qd, deadline))
+        self._closed = True
         deadline.arm(self.max_lateness)
         try:
-            self.device.close()
+            try:
+                self.device.close()
+            finally:
+                deadline.disarm()
         except Late:
             failed.append(f"close did not return within {self.max_lateness:g} s")
-        except Exception as exc:
-            failed.append(f"close raised {type(exc).__name__}: {exc}")
-        finally:
-            deadline.disarm()
+        except BaseException as exc:  # the device's own, whatever it is
+            failed.append(f"close raised {one_line(exc)}")
         failed = [f for f in failed if f]
         if failed:
             said = f"the {self.side} device's " + " and ".join(failed)
@@ -537,7 +548,6 @@ class Station:
                                     f"sample {k} (t = {k * dt:.3f} s; live.max_lateness "
                                     f"{bound:g} s): not a real-time run; safe state (zero "
                                     "force, gravity held), stopped")
-                    self._hold_after(k)
                     break
                 deadline.arm(start + (k + 1) * dt + bound - t0)
                 mark = self.marks[k]
@@ -584,7 +594,6 @@ class Station:
                                     f"({FORCE}, or beyond the device's declared limits: its "
                                     "force sensor); safe state (zero force, gravity held), "
                                     "stopped")
-                    self._hold_after(k)
                     break
                 try:
                     for name, v in (("x", x_now), ("xd", xd_now)):  # the device's own
@@ -607,7 +616,6 @@ class Station:
                     self.message = (f"non-finite measurement or command at sample {k} "
                                     f"(t = {t:.3f} s): {exc}; safe state (zero force, gravity "
                                     "held), stopped")
-                    self._hold_after(k)
                     break
                 mark[3] = now()
                 if tripped:
@@ -631,7 +639,6 @@ class Station:
                                         f" more than live.watchdog) until t = {k * dt:.3f} s:"
                                         " the peer cannot be reached; safe state (zero force, "
                                         "gravity held), stopped")
-                        self._hold_after(k)
                         break
                 mark[4] = now()
                 self._record(row, t, x_now, xd_now, force, f_out, g, off, q, c_sig, nsig,
@@ -656,7 +663,6 @@ class Station:
                                     f"({ended}" + ("" if ended == TORQUE else
                                                    ", or beyond the device's declared limits")
                                     + "); safe state (zero force, gravity held), stopped")
-                    self._hold_after(k)
                     break
                 mark[6] = now()
                 # the torque over the period (a tripped watchdog: the safe state), then the
@@ -670,29 +676,22 @@ class Station:
                 dev.advance(dt)
                 calling, flag.wait_depth = None, 0
                 self.ends[k] = mark[7] = now()
-        except Late:
-            flag.wait_depth = 0
-            self._stopped_at(k, DEVICE_FAULT if calling not in (None, "wait") else OVERRUN,
-                             (f"the {self.side} device's {calling} did not return within "
-                              f"{bound:g} s of the sample's deadline (live.max_lateness)")
-                             if calling not in (None, "wait") else
-                             (f"the {self.side} was {bound:g} s past the deadline of sample "
-                              f"{k} (live.max_lateness): not a real-time run"))
-        except Interrupted as exc:
-            flag.wait_depth = 0
-            self._stopped_at(k, INTERRUPTED, f"{exc}" + (
-                f" during the device's {calling}" if calling not in (None, "wait") else ""))
-        except DeviceFault as exc:
-            flag.wait_depth = 0
-            self._stopped_at(k, DEVICE_FAULT, str(exc))
-        except Exception as exc:
-            flag.wait_depth = 0
-            if calling in (None, "wait"):
-                raise  # the station's own error: a bug, with its traceback
-            self._stopped_at(k, DEVICE_FAULT, f"the {self.side} device's {calling} raised "
-                             f"{type(exc).__name__}: {exc}")
-        finally:
-            deadline.disarm()
+        except BaseException as exc:  # one funnel: whatever ended the samples early
+            cause = exc
+        else:
+            cause = None
+        flag.wait_depth = 0
+        while True:  # from here the deadline cannot cut in: a Late still pending is
+            try:     # delivered at the first call, inside this try
+                deadline.disarm()
+                break
+            except Late:
+                if cause is None:
+                    cause = Late()
+        self._conclude(k, calling, cause)
+        # the safe state right away, whatever the ending, before the goodbye and the wait
+        # for the peer's last packets (bounded by max_lateness; _park holds it again)
+        self._hold_after(min(k, self.n - 1))
         if self.monitor is not None:
             self.monitor.end(self.status, self.message)
         for _ in range(3):  # a datagram may be lost: said three times
@@ -709,24 +708,51 @@ class Station:
         ep.kernel_drops()  # read while the socket is open: the count is kept
         ep.close()
 
-    def _hold_after(self, k):
-        """Sample ``k`` ended the run (the status and message are set): the safe state
-        now, at the last reading, within ``max_lateness``; what kept it from the device,
-        if anything, is added to the message."""
+    def _conclude(self, k, calling, cause):
+        """The status and message of samples that ended at ``k`` by ``cause`` (None: they
+        ran to their end, or a check of the loop ended them and said so): the first cause
+        is kept. ``calling``: the device call (or ``"wait"``) in progress when it came."""
+        if cause is None:
+            return
+        in_device = calling not in (None, "wait")
+        if self.status != COMPLETED:  # a check had ended the run: what came after is its
+            return                    # consequence
+        if isinstance(cause, Late):
+            status, said = ((DEVICE_FAULT, f"the {self.side} device's {calling} did not "
+                             f"return within {self.max_lateness:g} s of the sample's deadline "
+                             "(live.max_lateness)") if in_device else
+                            (OVERRUN, f"the {self.side} was {self.max_lateness:g} s past the "
+                             f"deadline of sample {k} (live.max_lateness): not a real-time run"))
+        elif isinstance(cause, Interrupted):
+            status, said = INTERRUPTED, f"{cause}" + (
+                f" during the device's {calling}" if in_device else "")
+        elif isinstance(cause, DeviceFault):
+            status, said = DEVICE_FAULT, str(cause)
+        elif in_device:  # whatever the device raised (KeyboardInterrupt, SystemExit too)
+            status, said = DEVICE_FAULT, f"the {self.side} device's {calling} raised " \
+                                         f"{one_line(cause)}"
+        else:
+            raise cause  # the station's own error: a bug, with its traceback
+        self.status = status
+        self.message = (f"{said} at sample {k} (t = {k * self.dt:.3f} s); safe state (zero "
+                        "force, gravity held), stopped")
         if self.ends[k] == 0.0:
+            self.ends[k] = now()
+
+    def _hold_after(self, k):
+        """The samples ended at ``k``: the safe state now, at the last reading, within
+        ``max_lateness``; what kept it from the device, if anything, is added to the
+        message (a run that had completed becomes a device fault)."""
+        if self.status != COMPLETED and self.ends[k] == 0.0:
             self.ends[k] = now()
         if self.last_q is not None:
             failed = self._safe(self.last_q, self.last_qd, self._deadline)
             if failed:
                 self._unsafe = f"the {self.side} device's {failed}"
-                self.message = f"{self.message}; {self._unsafe}"
-
-    def _stopped_at(self, k, status, said):
-        """Sample ``k`` was cut short by ``said``: ``status``, the safe state."""
-        self.status = status
-        self.message = (f"{said} at sample {k} (t = {k * self.dt:.3f} s); safe state (zero "
-                        "force, gravity held), stopped")
-        self._hold_after(k)
+                if self.status == COMPLETED:
+                    self.status, self.message = DEVICE_FAULT, self._unsafe
+                else:
+                    self.message = f"{self.message}; {self._unsafe}"
 
     def _watched(self, k, row):
         """Sample ``k`` to the monitor, if one watches."""
