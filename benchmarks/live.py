@@ -6,6 +6,7 @@
     python benchmarks/live.py --duration 5   # a shorter live run
     python benchmarks/live.py --security     # the authentication's cost per packet, and a
                                              # live pair under a flood from a third process
+                                             # (--realtime: the stations under SCHED_FIFO)
 
 Transport: one-way latency (half the round trip) of a 60-byte packet (the header and
 four float64, the adaptive master's packet) between two processes on loopback, one
@@ -277,8 +278,9 @@ def _flooder(target, seconds, spoof_from, stop):
     return sent
 
 
-def flooded(duration, flood):
-    """A station pair; ``flood``: None, "socket" or "forged" (root) at the slave."""
+def flooded(duration, flood, realtime=False):
+    """A station pair; ``flood``: None, "socket" or "forged" (root) at the slave;
+    ``realtime``: the stations under ``SCHED_FIFO`` (``--realtime``)."""
     import threading
 
     from teledelay.live.loopback import RunKey, free_ports
@@ -293,7 +295,8 @@ def flooded(duration, flood):
             [sys.executable, "-m", "teledelay.cli", "station", side, "paper-fig3",
              "--listen", f"127.0.0.1:{me}", "--peer", f"127.0.0.1:{peer}", "--key",
              str(key.path), "--set", f"simulation.duration={duration}", "--out",
-             str(out / side)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             str(out / side), "--no-simulation"] + (["--realtime"] if realtime else []),
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     stop = threading.Event()
     sent = [0]
     if flood is not None:
@@ -321,15 +324,15 @@ def flooded(duration, flood):
         + ", ".join(f"{c} {v}" for c, v in loops["slave"]["dropped"].items() if v), flush=True)
 
 
-def security(duration):
+def security(duration, realtime=False):
     auth_cost()
     print(f"a station pair under a flood at the slave, {5.0 if duration is None else duration}"
-          " s each (paper-fig3):", flush=True)
-    flooded(duration, None)
-    flooded(duration, "socket")
+          f" s each (paper-fig3{', --realtime' if realtime else ''}):", flush=True)
+    flooded(duration, None, realtime)
+    flooded(duration, "socket", realtime)
     if hasattr(os, "geteuid") and os.geteuid() == 0:
-        flooded(duration, "forged")
-    flooded(duration, None)
+        flooded(duration, "forged", realtime)
+    flooded(duration, None, realtime)
 
 
 def main():
@@ -340,9 +343,11 @@ def main():
                         help="only the run with the default scheduling")
     parser.add_argument("--security", action="store_true",
                         help="only the authentication's cost and the flood runs")
+    parser.add_argument("--realtime", action="store_true",
+                        help="with --security: the stations under SCHED_FIFO")
     args = parser.parse_args()
     if args.security:
-        security(args.duration)
+        security(args.duration, realtime=args.realtime)
         return
     transport()
     if not args.transport:
