@@ -96,7 +96,7 @@ def _state(page):
     return page.evaluate("window.teledelay.state")
 
 
-def _start(page, reset=True):
+def _start(page, reset=True, timeout=90.0):
     # from the scenario's own values: a test never inherits another's settings (the
     # console keeps a good value for the next session, and tests share a console)
     if reset:
@@ -104,7 +104,7 @@ def _start(page, reset=True):
     assert page.evaluate("window.teledelay.start()") is None
     # the stations load, align their clocks and stream their first samples
     page.wait_for_function("window.teledelay.state && window.teledelay.state.k > 50",
-                           timeout=90000)
+                           timeout=timeout * 1e3)
 
 
 def _stop(page):
@@ -212,7 +212,10 @@ def test_a_gamepad_stick_moves_the_hand_and_its_rumble_follows_the_force(console
         window.__rumble = [];
         const pad = { axes: [1.0, 0.0, 0.0, 0.0], buttons: [],
                       vibrationActuator: { playEffect: (kind, p) => {
-                          window.__rumble.push([kind, p.strongMagnitude]);
+                          const s = window.teledelay.state;  // what the page shows now
+                          window.__rumble.push([kind, p.strongMagnitude,
+                                                Math.hypot(s.fmx || 0, s.fmy || 0,
+                                                           s.fmz || 0)]);
                           return Promise.resolve("complete"); } } };
         navigator.getGamepads = () => [pad];
         window.__pad = pad;
@@ -220,9 +223,12 @@ def test_a_gamepad_stick_moves_the_hand_and_its_rumble_follows_the_force(console
     page.wait_for_function(f"window.teledelay.state.xh > {before} + 0.02", timeout=20000)
     page.evaluate("() => { window.__pad.axes[0] = 0.0; }")  # let go of the stick
     rumble = page.evaluate("window.__rumble")
-    assert rumble and all(kind == "dual-rumble" and 0.0 <= m <= 1.0 for kind, m in rumble)
-    fm = abs(_state(page)["fmx"])
-    assert rumble[-1][1] == pytest.approx(min(1.0, fm / 2.0), abs=0.05)
+    assert rumble and all(kind == "dual-rumble" and 0.0 <= m <= 1.0 for kind, m, _ in rumble)
+    # each rumble is |f_m| of the sample shown when it was asked (full at 2 N); before,
+    # the last rumble was compared with |f_mx| read later, which moved under load
+    for _, m, fm in rumble:
+        assert m == pytest.approx(min(1.0, fm / 2.0), abs=1e-12), (m, fm)
+    assert max(fm for *_, fm in rumble) > 0.0  # the push was felt
     _stop(page)
 
 
@@ -301,7 +307,9 @@ def test_in_space_both_views_drag_the_hand_and_the_slave_holds_on_the_table(cons
         page.goto(first.split(" ", 1)[1])
         page.wait_for_function("window.teledelay && window.teledelay.connected",
                                timeout=30000)
-        _start(page)
+        # on a fresh machine the Panda's stations compile their kernels first (minutes
+        # on two cores, beside the other worker's compiles)
+        _start(page, timeout=900.0)
         assert page.evaluate("!document.getElementById('side').hidden")  # top and side
         s = _state(page)
         assert len(s["arm_master"][0]) == 3 and "zh" in s

@@ -46,9 +46,16 @@ Faults
     (:class:`~teledelay.devices.DeviceLimits`: the smaller of the two counts; a joint
     torque beyond ``max_torque``) is an unstable run: the same safe stop, before the
     command reaches the device, recorded with ``"stable": false``, exit status 0, as
-    ``run`` does. Whatever the ending, the device is left in its safe state and closed.
-    SIGINT or SIGTERM stop the station after the sample in progress; it writes what it
-    recorded and exits with status 130.
+    ``run`` does. A device call that raises, or a reading that is not a
+    :class:`~teledelay.devices.DeviceState` of its shapes, is a ``"device fault"``; a
+    sample not ended ``live.max_lateness`` after its deadline is a device fault when a
+    device call was running and an ``"overrun"`` otherwise, as is a release that late;
+    sends that all fail for longer than the watchdog time are a ``"network fault"``:
+    each the same safe stop, exit status 1. Whatever the ending, the safe state is
+    commanded right after the last sample, and the device is left in it and closed.
+    SIGINT or SIGTERM stop the station after the sample in progress, or at once while
+    it waits on its device or its clock (:mod:`.guard`); it writes what it recorded and
+    exits with status 130.
 """
 
 import copy
