@@ -369,7 +369,8 @@ def _cmd_station(args):
         f"{_timestamp()}"), STATION_FILES + (("operator.csv",) if args.hand_fd is not None
                                               else ()))
     from .live import EXIT_INTERRUPTED, Station
-    from .live.station import REALTIME_RULE, timing_line
+    from .live.station import REALTIME_RULE, late_words, timing_line
+    from .live.wire import NoPeer
 
     try:
         station = Station(args.side, scenario, listen, peer, watchdog=watchdog,
@@ -380,9 +381,9 @@ def _cmd_station(args):
     except OSError as exc:
         raise ScenarioError(f"--listen: cannot use {args.listen} with --peer {args.peer} "
                             f"({exc.strerror or exc})") from None
-    except ValueError as exc:  # a broadcast peer, or a device that does not fit
-        if str(exc).startswith("--peer:"):
-            raise ScenarioError(str(exc)) from None
+    except NoPeer as exc:  # a broadcast address the kernel knows as one
+        raise ScenarioError(f"--peer: {exc}") from None
+    except ValueError as exc:  # the device the factory made does not fit the scenario
         if device is None:
             raise
         raise ScenarioError(f"--device: {exc}") from None
@@ -444,9 +445,7 @@ def _cmd_station(args):
               + ", ".join(f"{k} {vs[k]:.3g} {'N' if k.startswith('rms_f') else 'm'}"
                        for k in names))
     if not timing["realtime"]:
-        print(f"station {args.side}: not a real-time run: a sample started "
-              f"{timing['start_lateness_max'] * 1e3:.3f} ms late and "
-              f"{100.0 * timing['late_share']:.1f} % missed their deadline "
+        print(f"station {args.side}: not a real-time run: it {late_words(timing)} "
               f"({REALTIME_RULE})", flush=True)
     if station.message:
         print(f"teledelay station {args.side}: {station.message}", file=sys.stderr)

@@ -427,19 +427,19 @@ def test_a_signal_stops_a_station_waiting_for_a_far_start(monkeypatch):
     listen, peer = free_ports(2)
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     stop = StopFlag().install()
+    timer = threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGTERM))
     try:
-        st = Station("master", sc, ("127.0.0.1", listen), ("127.0.0.1", peer), stop=stop)
+        # the signal is sent once the station has said it starts: while it waits
+        st = Station("master", sc, ("127.0.0.1", listen), ("127.0.0.1", peer), stop=stop,
+                     announce=lambda line: timer.start())
         monkeypatch.setattr(station_module, "master_sync", lambda *a, **k: ClockSync(
             0.0, None, station_module.now() + 600.0, 1, True))
-        timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGTERM))
-        timer.start()
-        began = time.monotonic()
         code = st.run()
-        waited = time.monotonic() - began
+        ended = station_module.now()
         timer.join()
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
     assert code == 130 and st.status == "interrupted", st.message
     assert st.k == 0 and "signal 15" in st.message
-    assert waited < 300.0  # ended by the signal, not by the start 600 s away
+    assert ended < st.start  # ended by the signal, before the start it was waiting for

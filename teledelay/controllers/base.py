@@ -202,12 +202,16 @@ class ControllerHalf:
                                                         bounds.received]), _LARGEST)
 
     def refusal(self, received):
-        """None when the packet ``received`` (a float64 vector of the received width)
-        lies within the half's bounds, else the one line :meth:`step` would refuse it
-        with: what a station checks a packet with before its channel keeps it."""
-        b = self.bounds
-        if b is None:
+        """None when the packet ``received`` (a float64 vector of the received width) is
+        finite and within the half's bounds, else the one line :meth:`step` would refuse
+        it with: what a station checks a packet with before its channel keeps it."""
+        if (np.abs(received) <= self._limit[self.measurements.width:]).all():
             return None
+        bad = np.nonzero(~np.isfinite(received))[0]
+        if bad.size:
+            return (f"received: non-finite value {float(received[bad[0]])!r} at index "
+                    f"{int(bad[0])}")
+        b = self.bounds
         return _beyond("received", received, b.received, b.why_received, self.receives)
 
     def _views(self):
@@ -279,8 +283,9 @@ class ControllerHalf:
         Everything is checked before the kernel runs (widths, real and finite values
         within the half's :attr:`bounds`, a stamp before the current sample); a refused
         sample raises ``ValueError`` naming the field and leaves the half as it was: the
-        next good sample goes on as if the refused one had never come. The arrays of the command are
-        the half's own buffers, overwritten by the next call: copy them to keep them.
+        next good sample goes on as if the refused one had never come. The arrays of the
+        command are the half's own buffers, overwritten by the next call: copy them to
+        keep them.
         """
         m = measurements
         flat = self._flat  # the inputs' buffer only: no state of the half is in it
@@ -304,17 +309,12 @@ class ControllerHalf:
         envelope, naming it (the slow path of :meth:`step`)."""
         for name, sl, width in self._inputs:
             _finite_vector(m, name, width)
-        b = self.bounds
-        if b is not None:
-            for name, sl, width in self._inputs[:-1]:
-                said = _beyond(name, self._flat[sl], b.measurements[sl],
-                               b.why_measurements[sl])
-                if said:
-                    raise ValueError(said)
-            said = _beyond("received", self._rx, b.received, b.why_received, self.receives)
+        b = self.bounds  # every input finite: then one is beyond a bound, and there are some
+        for name, sl, width in self._inputs[:-1]:
+            said = _beyond(name, self._flat[sl], b.measurements[sl], b.why_measurements[sl])
             if said:
                 raise ValueError(said)
-        raise ValueError("an input is beyond the largest float")  # not reached
+        raise ValueError(self.refusal(self._rx))
 
     def step_raw(self, k, meas, rx, rx_step):
         """The kernel itself, unchecked: ``meas`` a :data:`Meas`, writes the buffers.

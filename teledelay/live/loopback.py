@@ -29,8 +29,8 @@ import warnings
 
 import numpy as np
 
-from .station import (EXIT_INTERRUPTED, REALTIME_RULE, STATION_FILES, rms_distance,
-                      timing_line)
+from .station import (EXIT_INTERRUPTED, REALTIME_RULE, STATION_FILES, late_words,
+                      rms_distance, timing_line)
 
 __all__ = ["LIVE_FILES", "run_live", "free_ports", "merge_traces", "station_command",
            "station_env", "finish_live", "read_station_csv", "RunKey", "STOP_WITH_PARENT"]
@@ -351,9 +351,7 @@ def _summary(report, stream):
         t = report[side]
         stream.write(f"{side:<8} {timing_line(t)}\n")
         if not t.get("realtime", True):
-            late.append(f"the {side} started a sample "
-                        f"{_ms(t['start_lateness_max'])} late and missed "
-                        f"{100.0 * (t['late_share'] or 0.0):.1f} % of its deadlines")
+            late.append(f"the {side} {late_words(t)}")
     if late:
         stream.write("not a real-time run: " + "; ".join(late) + f" ({REALTIME_RULE}; a "
                      "late station runs samples back to back to catch up, which a real "

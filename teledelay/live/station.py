@@ -80,7 +80,7 @@ from .wire import BYE, DATA, Endpoint
 
 __all__ = ["Station", "STATION_FILES", "EXIT_FAULT", "EXIT_INTERRUPTED", "DEFAULT_WATCHDOG",
            "DEFAULT_MAX_LATENESS", "side_columns", "rms_distance", "timing_line",
-           "REALTIME_RULE"]
+           "REALTIME_RULE", "late_words"]
 
 STATION_FILES = ("trace.csv", "metrics.json", "scenario.toml", "loop.json")
 EXIT_FAULT = 1
@@ -91,6 +91,7 @@ DEFAULT_MAX_LATENESS = 0.1  # s behind real time (the default of live.max_latene
 # released more than this many periods late and at most this share missed its deadline
 REALTIME_LATENESS = 5
 REALTIME_SHARE = 0.01
+SAFE_STOP = "safe state (zero force, gravity held), stopped"  # how each ending says it
 (COMPLETED, NON_FINITE, SPEED, FORCE, TORQUE, INTERRUPTED, DEVICE_FAULT, OVERRUN,
  NETWORK_FAULT) = STATUS
 
@@ -133,6 +134,13 @@ def timing_line(t):
 
 REALTIME_RULE = (f"real time: at most {REALTIME_LATENESS} periods late, at most "
                  f"{100 * REALTIME_SHARE:g} % of the deadlines missed")
+
+
+def late_words(t):
+    """What kept a station from real time, from its timing (its part of ``loop.json``):
+    ``"started a sample 1.463 ms late and missed 0.2 % of its deadlines"``."""
+    return (f"started a sample {t['start_lateness_max'] * 1e3:.3f} ms late and missed "
+            f"{100.0 * (t['late_share'] or 0.0):.1f} % of its deadlines")
 
 
 class Station:
@@ -189,7 +197,7 @@ class Station:
         live = scenario.get("live") or {}
         self.max_lateness = float(max_lateness if max_lateness is not None else
                                   live.get("max_lateness") or DEFAULT_MAX_LATENESS)
-        self._deadline = Deadline()  # not installed until run()
+        self._deadline = Deadline()  # each sample's, installed by run()
         self._unsafe = None  # what kept the safe state from the device, if anything
         self._vs = None  # vs_simulation(), once computed
         self.scheduling = "default"
@@ -310,9 +318,8 @@ class Station:
                 link.drop("stale")
                 return
             payload = packet.payload
-            if payload.size != self.channel.rest.size or not all(
-                    map(math.isfinite, payload.tolist())) or \
-                    self.half.refusal(payload) is not None:  # the half's envelope
+            if payload.size != self.channel.rest.size or \
+                    self.half.refusal(payload) is not None:  # finite, within the envelope
                 link.drop("malformed")
                 return
             self.window.mark(index)
@@ -369,7 +376,7 @@ class Station:
         what ended the run (a device's error is a ``"device fault"``, exit 1)."""
         stop = self._stop if self._stop is not None else StopFlag().install()
         flag = stop if isinstance(stop, StopFlag) else StopFlag()  # never installed
-        deadline = self._deadline = Deadline()
+        deadline = self._deadline
         restore = slice_before = None
         began = now()
         try:
@@ -395,7 +402,7 @@ class Station:
                 except OSError as exc:
                     self.scheduling = f"{self.scheduling} (no short slice: {exc})"
             deadline.install()
-            self._loop(ep, stop, flag, deadline)
+            self._loop(ep, stop, flag)
         except Interrupted as exc:
             self.status, self.message = INTERRUPTED, (
                 f"{exc} while " + ("the device prepared" if self.warm_up_time is None else
@@ -405,7 +412,7 @@ class Station:
             self.status, self.message = DEVICE_FAULT, f"{exc}; stopped before sample 0"
         finally:
             try:
-                self._park(deadline)
+                self._park()
             finally:
                 deadline.uninstall()
                 if slice_before is not None:  # the thread's slice as it was (in-process use)
@@ -437,38 +444,34 @@ class Station:
             self._closed = True
             self.device.close()
 
-    def _safe(self, q, qd, deadline):
-        """``device.hold`` of the gravity torque at ``(q, qd)``, within ``max_lateness``;
-        None, or what kept it from the device (said in the message)."""
+    def _bounded(self, call, fn, *args):
+        """``fn(*args)``, a device call of the ending (``hold``, ``close``), within
+        ``max_lateness``: None, or what kept it from the device (said in the message)."""
+        deadline = self._deadline
         deadline.arm(self.max_lateness)
         try:
             try:
-                self.device.hold(self._gravity(q, qd))
+                fn(*args)
             finally:
                 deadline.disarm()
         except Late:
-            return f"hold did not return within {self.max_lateness:g} s"
+            return f"{call} did not return within {self.max_lateness:g} s"
         except BaseException as exc:  # the device's own, whatever it is
-            return f"hold raised {one_line(exc)}"
+            return f"{call} raised {one_line(exc)}"
         return None
 
-    def _park(self, deadline):
+    def _safe(self, q, qd):
+        """``device.hold`` of the gravity torque at ``(q, qd)`` (:meth:`_bounded`)."""
+        return self._bounded("hold", self.device.hold, self._gravity(q, qd))
+
+    def _park(self):
         """Leave the device in its safe state (gravity held at the last reading) and
         close it, each within ``max_lateness``; a failure of either is a device fault."""
         failed = []
         if self.last_q is not None and self._unsafe is None:  # not again if it failed
-            failed.append(self._safe(self.last_q, self.last_qd, deadline))
+            failed.append(self._safe(self.last_q, self.last_qd))
         self._closed = True
-        deadline.arm(self.max_lateness)
-        try:
-            try:
-                self.device.close()
-            finally:
-                deadline.disarm()
-        except Late:
-            failed.append(f"close did not return within {self.max_lateness:g} s")
-        except BaseException as exc:  # the device's own, whatever it is
-            failed.append(f"close raised {one_line(exc)}")
+        failed.append(self._bounded("close", self.device.close))
         failed = [f for f in failed if f]
         if failed:
             said = f"the {self.side} device's " + " and ".join(failed)
@@ -489,7 +492,7 @@ class Station:
         self.scheduling = f"SCHED_FIFO {priority}"
         return before
 
-    def _loop(self, ep, stop, flag, deadline):
+    def _loop(self, ep, stop, flag):
         from ..controllers.base import Measurements
 
         self.offset = self.sync.offset  # this clock + offset = the common time base
@@ -532,6 +535,7 @@ class Station:
         max_force = min(self.envelope.max_force, float(lim.max_force))
         max_torque = lim.max_torque
         bound = self.max_lateness
+        deadline = self._deadline
         tripped = False
         failing = 0  # sends failed in a row
         give_up = max(10, int(round(self.watchdog / dt)))  # the peer's watchdog's time
@@ -553,8 +557,7 @@ class Station:
                     self.status = OVERRUN
                     self.message = (f"the {self.side} fell {late:.3f} s behind real time at "
                                     f"sample {k} (t = {k * dt:.3f} s; live.max_lateness "
-                                    f"{bound:g} s): not a real-time run; safe state (zero "
-                                    "force, gravity held), stopped")
+                                    f"{bound:g} s): not a real-time run; {SAFE_STOP}")
                     break
                 deadline.arm(start + (k + 1) * dt + bound - t0)
                 mark = self.marks[k]
@@ -599,8 +602,7 @@ class Station:
                     self.status = FORCE
                     self.message = (f"the {self.side} left the envelope at t = {t:.3f} s "
                                     f"({FORCE}, or beyond the device's declared limits: its "
-                                    "force sensor); safe state (zero force, gravity held), "
-                                    "stopped")
+                                    f"force sensor); {SAFE_STOP}")
                     break
                 try:
                     for name, v in (("x", x_now), ("xd", xd_now)):  # the device's own
@@ -621,8 +623,7 @@ class Station:
                     self.ends[k] = now()
                     self.status = NON_FINITE
                     self.message = (f"non-finite measurement or command at sample {k} "
-                                    f"(t = {t:.3f} s): {exc}; safe state (zero force, gravity "
-                                    "held), stopped")
+                                    f"(t = {t:.3f} s): {exc}; {SAFE_STOP}")
                     break
                 mark[3] = now()
                 if tripped:
@@ -644,8 +645,7 @@ class Station:
                         self.message = (f"every send to the peer {self.endpoint.peer_address}"
                                         f" failed for {failing} samples ({failing * dt:.3f} s,"
                                         f" more than live.watchdog) until t = {k * dt:.3f} s:"
-                                        " the peer cannot be reached; safe state (zero force, "
-                                        "gravity held), stopped")
+                                        f" the peer cannot be reached; {SAFE_STOP}")
                         break
                 mark[4] = now()
                 self._record(row, t, x_now, xd_now, force, f_out, g, off, q, c_sig, nsig,
@@ -669,7 +669,7 @@ class Station:
                     self.message = (f"the {self.side} left the envelope at t = {t:.3f} s "
                                     f"({ended}" + ("" if ended == TORQUE else
                                                    ", or beyond the device's declared limits")
-                                    + "); safe state (zero force, gravity held), stopped")
+                                    + f"); {SAFE_STOP}")
                     break
                 mark[6] = now()
                 # the torque over the period (a tripped watchdog: the safe state), then the
@@ -741,8 +741,7 @@ class Station:
         else:
             raise cause  # the station's own error: a bug, with its traceback
         self.status = status
-        self.message = (f"{said} at sample {k} (t = {k * self.dt:.3f} s); safe state (zero "
-                        "force, gravity held), stopped")
+        self.message = f"{said} at sample {k} (t = {k * self.dt:.3f} s); {SAFE_STOP}"
         if self.ends[k] == 0.0:
             self.ends[k] = now()
 
@@ -753,7 +752,7 @@ class Station:
         if self.status != COMPLETED and self.ends[k] == 0.0:
             self.ends[k] = now()
         if self.last_q is not None:
-            failed = self._safe(self.last_q, self.last_qd, self._deadline)
+            failed = self._safe(self.last_q, self.last_qd)
             if failed:
                 self._unsafe = f"the {self.side} device's {failed}"
                 if self.status == COMPLETED:

@@ -39,7 +39,7 @@ from .auth import NO_KEY, TAG_SIZE, check, sign
 
 __all__ = ["MAGIC", "WIRE_VERSION", "DATA", "SYNC_REQUEST", "SYNC_REPLY", "BYE", "HELLO",
            "MASTER", "SLAVE", "ROLES", "HEADER", "Packet", "Dropped", "encode", "decode",
-           "parse_address", "Endpoint"]
+           "parse_address", "Endpoint", "NoPeer"]
 
 MAGIC = b"TDLV"
 WIRE_VERSION = 2
@@ -68,6 +68,11 @@ class Packet(NamedTuple):
     index: int
     sent: float
     payload: object
+
+
+class NoPeer(ValueError):
+    """``peer`` is an address no station can be at (the kernel refused to connect the
+    socket to it: a broadcast address of a subnet)."""
 
 
 class Dropped(Exception):
@@ -132,7 +137,8 @@ def parse_address(text, what):
 class Endpoint:
     """A non-blocking UDP socket bound to ``listen`` and connected to ``peer``: the
     kernel hands it datagrams from ``peer`` only (from anywhere else they are dropped
-    before any of this station's work)."""
+    before any of this station's work). :class:`NoPeer` when ``peer`` is a broadcast
+    address; ``OSError`` when an address cannot be had."""
 
     def __init__(self, listen, peer):
         family = socket.AF_INET6 if ":" in listen[0] else socket.AF_INET
@@ -148,8 +154,7 @@ class Endpoint:
             try:
                 self.sock.connect(peer)
             except PermissionError:  # connect(2) refuses a broadcast address: EACCES
-                raise ValueError(f"--peer: {peer[0]} is a broadcast address, not one "
-                                 "station's") from None
+                raise NoPeer(f"{peer[0]} is a broadcast address, not one station's") from None
         except BaseException:
             self.sock.close()
             raise
